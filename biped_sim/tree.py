@@ -97,7 +97,7 @@ class KinematicTree:
 
     @property
     def n(self) -> int:
-        return N_COORD
+        return int(self.parent.shape[0])
 
     def point(self, name: str) -> tuple[int, np.ndarray]:
         try:
@@ -111,6 +111,12 @@ class KinematicTree:
 
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _ro_int(a) -> np.ndarray:
+    a = np.array(a, dtype=np.int64)
     a.setflags(write=False)
     return a
 
@@ -182,7 +188,7 @@ def build_tree(body: BodyModel, root: Root, *, kf1: float = 0.0) -> KinematicTre
             if alias:
                 points[alias] = (i, off)
     return KinematicTree(
-        root=root, parent=np.array(PARENT, dtype=np.int64), jtype=jtype, axis=_ro(axis),
+        root=root, parent=_ro_int(PARENT), jtype=_ro_int(jtype), axis=_ro(axis),
         p_hat=_ro(p_hat), mass=_ro(mass), com=_ro(com), inertia=_ro(inertia),
         damping=_ro(damping), sign=_ro(sign),
         body_names=tuple(b for b, _, _ in layout), joint_names=tuple(j for _, j, _ in layout),

@@ -1,0 +1,439 @@
+"""Compiled dynamics kernel (numba): M(q), h + g, forward dynamics and the RK4 step.
+
+This is the production path; :mod:`biped_sim.newton_euler` is the readable reference
+it is tested against (to 1e-9), and Pinocchio is the independent check.  The
+equations are the same Newton-Euler recursion (Eqs. 1-14) written with scalar loops
+over preallocated arrays, so nothing allocates inside a step:
+
+* ``bias``: the recursion of Eqs. 1-14 with q_ddot = 0 gives h(q, q_dot) + g(q);
+* ``mass_matrix``: instead of n recursions with unit accelerations (the reference
+  does that), the composite-rigid-body form of the same recursion: the backward pass
+  of Eqs. 9-12 accumulates each subtree's inertia, and column j of M is the generalised
+  force the subtree of j exerts on every ancestor joint for q_ddot = e_j;
+* ``forward_dynamics``: solves Eq. 15 for the free coordinates (locked ones, such as
+  y1 and q1 in surface contact, keep q_ddot = 0) by Cholesky;
+* ``rk4_step``: the classical Runge-Kutta step, the production integrator.
+
+All arrays are the tree's (:class:`~biped_sim.tree.KinematicTree`), packed by
+:func:`pack`.  Units: SI, angles in rad.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numba as nb
+import numpy as np
+
+from .tree import KinematicTree
+
+KTree = namedtuple("KTree", "parent jtype axis p_hat mass com inertia damping gravity")
+Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M b L y rhs qdd k1 k2 k3 k4 qs qds locked")
+
+_JIT = dict(cache=True, fastmath=False, nogil=True)
+
+
+def pack(tree: KinematicTree) -> KTree:
+    """Contiguous float64/int64 copies of a tree's arrays, as the kernel takes them."""
+    return KTree(
+        parent=np.ascontiguousarray(tree.parent, dtype=np.int64),
+        jtype=np.ascontiguousarray(tree.jtype, dtype=np.int64),
+        axis=np.ascontiguousarray(tree.axis, dtype=np.float64),
+        p_hat=np.ascontiguousarray(tree.p_hat, dtype=np.float64),
+        mass=np.ascontiguousarray(tree.mass, dtype=np.float64),
+        com=np.ascontiguousarray(tree.com, dtype=np.float64),
+        inertia=np.ascontiguousarray(tree.inertia, dtype=np.float64),
+        damping=np.ascontiguousarray(tree.damping, dtype=np.float64),
+        gravity=float(tree.gravity),
+    )
+
+
+def workspace(n: int) -> Work:
+    """Scratch arrays for one kernel caller (not shared between threads)."""
+    z = np.zeros
+    return Work(R=z((n, 3, 3)), ph=z((n, 3)), w=z((n, 3)), wd=z((n, 3)), a=z((n, 3)),
+                f=z((n, 3)), nn=z((n, 3)), Ic=z((n, 3, 3)), hc=z((n, 3)), mc=z(n), T=z((3, 3)),
+                M=z((n, n)), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
+                k1=z((2, n)), k2=z((2, n)), k3=z((2, n)), k4=z((2, n)), qs=z(n), qds=z(n),
+                locked=np.zeros(n, dtype=np.bool_))
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+@nb.njit(inline="always", **_JIT)
+def _rot(ax, q, R):
+    x, y, z = ax[0], ax[1], ax[2]
+    c, s = math.cos(q), math.sin(q)
+    C = 1.0 - c
+    R[0, 0] = c + x * x * C
+    R[0, 1] = x * y * C - z * s
+    R[0, 2] = x * z * C + y * s
+    R[1, 0] = y * x * C + z * s
+    R[1, 1] = c + y * y * C
+    R[1, 2] = y * z * C - x * s
+    R[2, 0] = z * x * C - y * s
+    R[2, 1] = z * y * C + x * s
+    R[2, 2] = c + z * z * C
+
+
+@nb.njit(**_JIT)
+def _joint_transforms(kt, q, R, ph):
+    """parent_R_i and the joint origin in the parent frame (slide included) for every body."""
+    n = q.shape[0]
+    for i in range(n):
+        if kt.jtype[i] == 1:
+            for r in range(3):
+                for c in range(3):
+                    R[i, r, c] = 1.0 if r == c else 0.0
+                ph[i, r] = kt.p_hat[i, r] + kt.axis[i, r] * q[i]
+        else:
+            _rot(kt.axis[i], q[i], R[i])
+            for r in range(3):
+                ph[i, r] = kt.p_hat[i, r]
+
+
+# ----------------------------------------------------------------------------- h + g (Eqs. 1-14)
+
+@nb.njit(**_JIT)
+def _bias(kt, q, qd, gscale, ws):
+    """h(q, q_dot) + g(q) into ws.b, assuming _joint_transforms has filled ws.R, ws.ph."""
+    n = q.shape[0]
+    R, ph, w, wd, a, f, nn, b = ws.R, ws.ph, ws.w, ws.wd, ws.a, ws.f, ws.nn, ws.b
+    g = kt.gravity * gscale
+    for i in range(n):
+        p = kt.parent[i]
+        e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
+        if p < 0:
+            wp0 = wp1 = wp2 = 0.0
+            dp0 = dp1 = dp2 = 0.0
+            ap0, ap1, ap2 = 0.0, 0.0, g
+        else:
+            wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
+            dp0, dp1, dp2 = wd[p, 0], wd[p, 1], wd[p, 2]
+            ap0, ap1, ap2 = a[p, 0], a[p, 1], a[p, 2]
+        x0, x1, x2 = ph[i, 0], ph[i, 1], ph[i, 2]
+        # pdd_p + wd_p x p_hat + w_p x (w_p x p_hat), in the parent frame (Eqs. 3, 7)
+        c0 = wp1 * x2 - wp2 * x1
+        c1 = wp2 * x0 - wp0 * x2
+        c2 = wp0 * x1 - wp1 * x0
+        t0 = ap0 + (dp1 * x2 - dp2 * x1) + (wp1 * c2 - wp2 * c1)
+        t1 = ap1 + (dp2 * x0 - dp0 * x2) + (wp2 * c0 - wp0 * c2)
+        t2 = ap2 + (dp0 * x1 - dp1 * x0) + (wp0 * c1 - wp1 * c0)
+        Ri = R[i]
+        # R^T times parent-frame vectors
+        rw0 = Ri[0, 0] * wp0 + Ri[1, 0] * wp1 + Ri[2, 0] * wp2
+        rw1 = Ri[0, 1] * wp0 + Ri[1, 1] * wp1 + Ri[2, 1] * wp2
+        rw2 = Ri[0, 2] * wp0 + Ri[1, 2] * wp1 + Ri[2, 2] * wp2
+        rd0 = Ri[0, 0] * dp0 + Ri[1, 0] * dp1 + Ri[2, 0] * dp2
+        rd1 = Ri[0, 1] * dp0 + Ri[1, 1] * dp1 + Ri[2, 1] * dp2
+        rd2 = Ri[0, 2] * dp0 + Ri[1, 2] * dp1 + Ri[2, 2] * dp2
+        ra0 = Ri[0, 0] * t0 + Ri[1, 0] * t1 + Ri[2, 0] * t2
+        ra1 = Ri[0, 1] * t0 + Ri[1, 1] * t1 + Ri[2, 1] * t2
+        ra2 = Ri[0, 2] * t0 + Ri[1, 2] * t1 + Ri[2, 2] * t2
+        v = qd[i]
+        if kt.jtype[i] == 1:  # Eqs. 5-7
+            w[i, 0], w[i, 1], w[i, 2] = rw0, rw1, rw2
+            wd[i, 0], wd[i, 1], wd[i, 2] = rd0, rd1, rd2
+            a[i, 0] = ra0 + 2.0 * (rw1 * e2 - rw2 * e1) * v
+            a[i, 1] = ra1 + 2.0 * (rw2 * e0 - rw0 * e2) * v
+            a[i, 2] = ra2 + 2.0 * (rw0 * e1 - rw1 * e0) * v
+        else:  # Eqs. 1-3
+            w0, w1, w2 = rw0 + e0 * v, rw1 + e1 * v, rw2 + e2 * v
+            w[i, 0], w[i, 1], w[i, 2] = w0, w1, w2
+            wd[i, 0] = rd0 + (w1 * e2 - w2 * e1) * v
+            wd[i, 1] = rd1 + (w2 * e0 - w0 * e2) * v
+            wd[i, 2] = rd2 + (w0 * e1 - w1 * e0) * v
+            a[i, 0], a[i, 1], a[i, 2] = ra0, ra1, ra2
+    # backward pass (Eqs. 9-12) in reverse topological order; children add into parents
+    for i in range(n):
+        for r in range(3):
+            f[i, r] = 0.0
+            nn[i, r] = 0.0
+    for i in range(n - 1, -1, -1):
+        m = kt.mass[i]
+        s0, s1, s2 = kt.com[i, 0], kt.com[i, 1], kt.com[i, 2]
+        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
+        d0, d1, d2 = wd[i, 0], wd[i, 1], wd[i, 2]
+        # sdd = pdd + wd x s + w x (w x s)   (Eqs. 4, 8)
+        c0 = w1 * s2 - w2 * s1
+        c1 = w2 * s0 - w0 * s2
+        c2 = w0 * s1 - w1 * s0
+        sd0 = a[i, 0] + (d1 * s2 - d2 * s1) + (w1 * c2 - w2 * c1)
+        sd1 = a[i, 1] + (d2 * s0 - d0 * s2) + (w2 * c0 - w0 * c2)
+        sd2 = a[i, 2] + (d0 * s1 - d1 * s0) + (w0 * c1 - w1 * c0)
+        I = kt.inertia[i]
+        Iw0 = I[0, 0] * w0 + I[0, 1] * w1 + I[0, 2] * w2
+        Iw1 = I[1, 0] * w0 + I[1, 1] * w1 + I[1, 2] * w2
+        Iw2 = I[2, 0] * w0 + I[2, 1] * w1 + I[2, 2] * w2
+        F0, F1, F2 = m * sd0, m * sd1, m * sd2
+        f0 = f[i, 0] + F0
+        f1 = f[i, 1] + F1
+        f2 = f[i, 2] + F2
+        n0 = nn[i, 0] + I[0, 0] * d0 + I[0, 1] * d1 + I[0, 2] * d2 + (w1 * Iw2 - w2 * Iw1) + (s1 * F2 - s2 * F1)
+        n1 = nn[i, 1] + I[1, 0] * d0 + I[1, 1] * d1 + I[1, 2] * d2 + (w2 * Iw0 - w0 * Iw2) + (s2 * F0 - s0 * F2)
+        n2 = nn[i, 2] + I[2, 0] * d0 + I[2, 1] * d1 + I[2, 2] * d2 + (w0 * Iw1 - w1 * Iw0) + (s0 * F1 - s1 * F0)
+        e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
+        if kt.jtype[i] == 1:
+            b[i] = e0 * f0 + e1 * f1 + e2 * f2          # Eq. 14
+        else:
+            b[i] = e0 * n0 + e1 * n1 + e2 * n2          # Eq. 13
+        p = kt.parent[i]
+        if p >= 0:
+            Ri = R[i]
+            Rf0 = Ri[0, 0] * f0 + Ri[0, 1] * f1 + Ri[0, 2] * f2
+            Rf1 = Ri[1, 0] * f0 + Ri[1, 1] * f1 + Ri[1, 2] * f2
+            Rf2 = Ri[2, 0] * f0 + Ri[2, 1] * f1 + Ri[2, 2] * f2
+            x0, x1, x2 = ph[i, 0], ph[i, 1], ph[i, 2]
+            f[p, 0] += Rf0
+            f[p, 1] += Rf1
+            f[p, 2] += Rf2
+            nn[p, 0] += Ri[0, 0] * n0 + Ri[0, 1] * n1 + Ri[0, 2] * n2 + (x1 * Rf2 - x2 * Rf1)
+            nn[p, 1] += Ri[1, 0] * n0 + Ri[1, 1] * n1 + Ri[1, 2] * n2 + (x2 * Rf0 - x0 * Rf2)
+            nn[p, 2] += Ri[2, 0] * n0 + Ri[2, 1] * n1 + Ri[2, 2] * n2 + (x0 * Rf1 - x1 * Rf0)
+
+
+# ----------------------------------------------------------------------------- M(q)
+
+@nb.njit(**_JIT)
+def _mass_matrix(kt, ws):
+    """M(q) into ws.M (full, symmetric), assuming ws.R and ws.ph are filled.
+
+    Composite inertia of each subtree about its own frame origin, as (mc, hc, Ic):
+    mass, first moment mc * com, rotational inertia about the origin.
+    """
+    n = kt.mass.shape[0]
+    R, ph, Ic, hc, mc, M, T = ws.R, ws.ph, ws.Ic, ws.hc, ws.mc, ws.M, ws.T
+    for r in range(n):
+        for c in range(n):
+            M[r, c] = 0.0  # entries between joints on different branches stay zero
+    for i in range(n):
+        m = kt.mass[i]
+        s0, s1, s2 = kt.com[i, 0], kt.com[i, 1], kt.com[i, 2]
+        mc[i] = m
+        hc[i, 0], hc[i, 1], hc[i, 2] = m * s0, m * s1, m * s2
+        ss = s0 * s0 + s1 * s1 + s2 * s2
+        for r in range(3):
+            for c in range(3):
+                Ic[i, r, c] = kt.inertia[i, r, c] - m * kt.com[i, r] * kt.com[i, c]
+            Ic[i, r, r] += m * ss
+    for i in range(n - 1, 0, -1):
+        p = kt.parent[i]
+        if p < 0:
+            continue
+        Ri = R[i]
+        m = mc[i]
+        x0, x1, x2 = ph[i, 0], ph[i, 1], ph[i, 2]
+        # h' = R h (child first moment in parent axes, about the child origin)
+        h0 = Ri[0, 0] * hc[i, 0] + Ri[0, 1] * hc[i, 1] + Ri[0, 2] * hc[i, 2]
+        h1 = Ri[1, 0] * hc[i, 0] + Ri[1, 1] * hc[i, 1] + Ri[1, 2] * hc[i, 2]
+        h2 = Ri[2, 0] * hc[i, 0] + Ri[2, 1] * hc[i, 1] + Ri[2, 2] * hc[i, 2]
+        # R Ic R^T
+        for r in range(3):
+            for c in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += Ri[r, k] * (Ic[i, k, 0] * Ri[c, 0] + Ic[i, k, 1] * Ri[c, 1] + Ic[i, k, 2] * Ri[c, 2])
+                T[r, c] = acc
+        # parallel axis with first moment: -m [x]^2 - [x][h'] - [h'][x]
+        xh = x0 * h0 + x1 * h1 + x2 * h2
+        xx = x0 * x0 + x1 * x1 + x2 * x2
+        xv = (x0, x1, x2)
+        hv = (h0, h1, h2)
+        for r in range(3):
+            for c in range(3):
+                d = 1.0 if r == c else 0.0
+                T[r, c] += m * (xx * d - xv[r] * xv[c]) + 2.0 * xh * d - xv[r] * hv[c] - hv[r] * xv[c]
+        for r in range(3):
+            for c in range(3):
+                Ic[p, r, c] += T[r, c]
+        mc[p] += m
+        hc[p, 0] += h0 + m * x0
+        hc[p, 1] += h1 + m * x1
+        hc[p, 2] += h2 + m * x2
+    for j in range(n):
+        e0, e1, e2 = kt.axis[j, 0], kt.axis[j, 1], kt.axis[j, 2]
+        I = Ic[j]
+        hx, hy, hz = hc[j, 0], hc[j, 1], hc[j, 2]
+        if kt.jtype[j] == 1:   # S = (0, e): L = m e, H = h x e
+            L0, L1, L2 = mc[j] * e0, mc[j] * e1, mc[j] * e2
+            H0 = hy * e2 - hz * e1
+            H1 = hz * e0 - hx * e2
+            H2 = hx * e1 - hy * e0
+            M[j, j] = e0 * L0 + e1 * L1 + e2 * L2
+        else:                  # S = (e, 0): L = e x h, H = Ic e
+            L0 = e1 * hz - e2 * hy
+            L1 = e2 * hx - e0 * hz
+            L2 = e0 * hy - e1 * hx
+            H0 = I[0, 0] * e0 + I[0, 1] * e1 + I[0, 2] * e2
+            H1 = I[1, 0] * e0 + I[1, 1] * e1 + I[1, 2] * e2
+            H2 = I[2, 0] * e0 + I[2, 1] * e1 + I[2, 2] * e2
+            M[j, j] = e0 * H0 + e1 * H1 + e2 * H2
+        k = j
+        while kt.parent[k] >= 0:
+            Rk = R[k]
+            x0, x1, x2 = ph[k, 0], ph[k, 1], ph[k, 2]
+            RL0 = Rk[0, 0] * L0 + Rk[0, 1] * L1 + Rk[0, 2] * L2
+            RL1 = Rk[1, 0] * L0 + Rk[1, 1] * L1 + Rk[1, 2] * L2
+            RL2 = Rk[2, 0] * L0 + Rk[2, 1] * L1 + Rk[2, 2] * L2
+            RH0 = Rk[0, 0] * H0 + Rk[0, 1] * H1 + Rk[0, 2] * H2 + (x1 * RL2 - x2 * RL1)
+            RH1 = Rk[1, 0] * H0 + Rk[1, 1] * H1 + Rk[1, 2] * H2 + (x2 * RL0 - x0 * RL2)
+            RH2 = Rk[2, 0] * H0 + Rk[2, 1] * H1 + Rk[2, 2] * H2 + (x0 * RL1 - x1 * RL0)
+            L0, L1, L2, H0, H1, H2 = RL0, RL1, RL2, RH0, RH1, RH2
+            k = kt.parent[k]
+            a0, a1, a2 = kt.axis[k, 0], kt.axis[k, 1], kt.axis[k, 2]
+            if kt.jtype[k] == 1:
+                val = a0 * L0 + a1 * L1 + a2 * L2
+            else:
+                val = a0 * H0 + a1 * H1 + a2 * H2
+            M[j, k] = val
+            M[k, j] = val
+
+
+# ----------------------------------------------------------------------------- forward dynamics
+
+@nb.njit(**_JIT)
+def _solve_free(M, rhs, free, L, y, out):
+    """out[free] = M[free, free]^-1 rhs[free] by Cholesky; out elsewhere = 0.  False if not PD."""
+    n = out.shape[0]
+    k = free.shape[0]
+    for i in range(n):
+        out[i] = 0.0
+    for a in range(k):
+        ia = free[a]
+        for bb in range(a + 1):
+            ib = free[bb]
+            s = M[ia, ib]
+            for c in range(bb):
+                s -= L[a, c] * L[bb, c]
+            if a == bb:
+                if s <= 0.0:
+                    return False
+                L[a, a] = math.sqrt(s)
+            else:
+                L[a, bb] = s / L[bb, bb]
+    for a in range(k):
+        s = rhs[free[a]]
+        for c in range(a):
+            s -= L[a, c] * y[c]
+        y[a] = s / L[a, a]
+    for a in range(k - 1, -1, -1):
+        s = y[a]
+        for c in range(a + 1, k):
+            s -= L[c, a] * y[c]
+        y[a] = s / L[a, a]
+    for a in range(k):
+        out[free[a]] = y[a]
+    return True
+
+
+@nb.njit(**_JIT)
+def _accel(kt, q, qd, tau, free, friction, ws, out):
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    _bias(kt, q, qd, 1.0, ws)
+    _mass_matrix(kt, ws)
+    n = q.shape[0]
+    rhs = ws.rhs
+    for i in range(n):
+        rhs[i] = tau[i] - ws.b[i] - friction * kt.damping[i] * qd[i]
+    return _solve_free(ws.M, rhs, free, ws.L, ws.y, out)
+
+
+@nb.njit(**_JIT)
+def forward_dynamics_k(kt, q, qd, tau, free, friction, ws, out):
+    """q_ddot (n,) of Eq. 15 for the free coordinates; ``friction`` scales D q_dot (1 or 0)."""
+    return _accel(kt, q, qd, tau, free, friction, ws, out)
+
+
+@nb.njit(**_JIT)
+def mass_matrix_k(kt, q, ws):
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    _mass_matrix(kt, ws)
+    return ws.M.copy()
+
+
+@nb.njit(**_JIT)
+def bias_k(kt, q, qd, ws):
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    _bias(kt, q, qd, 1.0, ws)
+    return ws.b.copy()
+
+
+@nb.njit(**_JIT)
+def rk4_step(kt, q, qd, tau, free, friction, dt, ws, books):
+    """Advance (q, qd) in place by one RK4 step of length dt [s] under constant tau.
+
+    ``books`` (2,) accumulates, with the same RK4 stages so that the energy balance
+    closes to the integrator's order: books[0] += integral of tau . q_dot dt (Eq. 25,
+    input energy [J]), books[1] += integral of q_dot^T D q_dot dt (viscous loss [J]).
+    Locked coordinates (not in ``free``) keep their q and get q_dot = 0.  Returns False
+    (and leaves the state unchanged) if M restricted to the free coordinates is not
+    positive definite at a stage.
+    """
+    n = q.shape[0]
+    k1, k2, k3, k4 = ws.k1, ws.k2, ws.k3, ws.k4
+    qs, qds, acc, locked = ws.qs, ws.qds, ws.qdd, ws.locked
+    for i in range(n):
+        locked[i] = True
+    for a in range(free.shape[0]):
+        locked[free[a]] = False
+    for i in range(n):
+        if locked[i]:
+            qd[i] = 0.0
+    if not _accel(kt, q, qd, tau, free, friction, ws, acc):
+        return False
+    p1 = _powers(kt, qd, tau, friction)
+    for i in range(n):
+        k1[0, i] = qd[i]
+        k1[1, i] = acc[i]
+        qs[i] = q[i] + 0.5 * dt * qd[i]
+        qds[i] = qd[i] + 0.5 * dt * acc[i]
+    if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
+        return False
+    p2 = _powers(kt, qds, tau, friction)
+    for i in range(n):
+        k2[0, i] = qds[i]
+        k2[1, i] = acc[i]
+        qs[i] = q[i] + 0.5 * dt * qds[i]
+        qds[i] = qd[i] + 0.5 * dt * acc[i]
+    if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
+        return False
+    p3 = _powers(kt, qds, tau, friction)
+    for i in range(n):
+        k3[0, i] = qds[i]
+        k3[1, i] = acc[i]
+        qs[i] = q[i] + dt * qds[i]
+        qds[i] = qd[i] + dt * acc[i]
+    if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
+        return False
+    p4 = _powers(kt, qds, tau, friction)
+    for i in range(n):
+        k4[0, i] = qds[i]
+        k4[1, i] = acc[i]
+    h6 = dt / 6.0
+    books[0] += h6 * (p1[0] + 2.0 * p2[0] + 2.0 * p3[0] + p4[0])
+    books[1] += h6 * (p1[1] + 2.0 * p2[1] + 2.0 * p3[1] + p4[1])
+    for i in range(n):
+        q[i] += h6 * (k1[0, i] + 2.0 * k2[0, i] + 2.0 * k3[0, i] + k4[0, i])
+        qd[i] += h6 * (k1[1, i] + 2.0 * k2[1, i] + 2.0 * k3[1, i] + k4[1, i])
+    return True
+
+
+@nb.njit(**_JIT)
+def rk4_run(kt, q, qd, tau, free, friction, dt, n_steps, ws, books):
+    """n_steps RK4 steps under constant tau; returns the number completed."""
+    for s in range(n_steps):
+        if not rk4_step(kt, q, qd, tau, free, friction, dt, ws, books):
+            return s
+    return n_steps
+
+
+@nb.njit(inline="always", **_JIT)
+def _powers(kt, qd, tau, friction):
+    """(input power tau . q_dot [W], viscous power q_dot^T D q_dot [W])."""
+    pin = 0.0
+    pv = 0.0
+    for i in range(qd.shape[0]):
+        pin += tau[i] * qd[i]
+        pv += friction * kt.damping[i] * qd[i] * qd[i]
+    return pin, pv
