@@ -29,7 +29,7 @@ import numpy as np
 from .tree import KinematicTree
 
 KTree = namedtuple("KTree", "parent jtype axis p_hat mass com inertia damping gravity")
-Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M b L y rhs qdd k1 k2 k3 k4 qs qds locked")
+Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd k1 k2 k3 k4 qs qds locked")
 
 _JIT = dict(cache=True, fastmath=False, nogil=True)
 
@@ -54,7 +54,7 @@ def workspace(n: int) -> Work:
     z = np.zeros
     return Work(R=z((n, 3, 3)), ph=z((n, 3)), w=z((n, 3)), wd=z((n, 3)), a=z((n, 3)),
                 f=z((n, 3)), nn=z((n, 3)), Ic=z((n, 3, 3)), hc=z((n, 3)), mc=z(n), T=z((3, 3)),
-                M=z((n, n)), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
+                M=z((n, n)), ar=z(n), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
                 k1=z((2, n)), k2=z((2, n)), k3=z((2, n)), k4=z((2, n)), qs=z(n), qds=z(n),
                 locked=np.zeros(n, dtype=np.bool_))
 
@@ -200,7 +200,10 @@ def _mass_matrix(kt, ws):
     """M(q) into ws.M (full, symmetric), assuming ws.R and ws.ph are filled.
 
     Composite inertia of each subtree about its own frame origin, as (mc, hc, Ic):
-    mass, first moment mc * com, rotational inertia about the origin.
+    mass, first moment mc * com, rotational inertia about the origin.  Also fills
+    ws.ar: ar[j] is the vertical (ground-frame z) force the ground exerts on the
+    root per unit q_ddot_j, so that the support's normal force is
+    ar . q_ddot + f_0,z(bias) (the coordinate tree has no vertical joint to carry it).
     """
     n = kt.mass.shape[0]
     R, ph, Ic, hc, mc, M, T = ws.R, ws.ph, ws.Ic, ws.hc, ws.mc, ws.M, ws.T
@@ -288,6 +291,7 @@ def _mass_matrix(kt, ws):
                 val = a0 * H0 + a1 * H1 + a2 * H2
             M[j, k] = val
             M[k, j] = val
+        ws.ar[j] = L2
 
 
 # ----------------------------------------------------------------------------- forward dynamics

@@ -172,3 +172,10 @@ def test_colcon_build_installs_ament_python_package(tmp_path):
                          capture_output=True, text=True, check=True).stdout.split('\n')
     assert out[0] == f'biped_sim.cli:main {PKG}', out
     assert Path(out[1]).resolve().is_relative_to(site[0].resolve()), out
+
+    if (REPO / 'biped_sim' / 'cli.py').is_file():
+        # ros2-run style: the script under lib/vla_biped starts and parses arguments.
+        run = subprocess.run([str(script), '--help'], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+        assert 'usage' in run.stdout.lower(), run.stdout[-2000:]

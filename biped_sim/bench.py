@@ -1,0 +1,107 @@
+"""Benchmarks behind ``biped bench``: named figures, each a ratio against a baseline run
+in the same process where one exists.  Never used as timed assertions in tests."""
+
+from __future__ import annotations
+
+import platform
+import time
+from typing import Callable
+
+import numpy as np
+
+from . import kernel as K
+from .model import Model
+
+
+def _best_of(fn: Callable[[], float], repeats: int) -> float:
+    return min(fn() for _ in range(repeats))
+
+
+def dynamics_step_us(model: Model, *, n_steps: int = 20000, repeats: int = 3) -> float:
+    """Microseconds per production dynamics step (M, h + g, solve, RK4 integrate; 4 stages),
+    stepped inside the compiled kernel, surface-contact locks (16 free coordinates)."""
+    tree = model.tree()
+    kt, ws = K.pack(tree), K.workspace(tree.n)
+    free = np.arange(2, tree.n, dtype=np.int64)
+    tau = np.zeros(tree.n)
+    books = np.zeros(2)
+    K.rk4_run(kt, np.zeros(tree.n), np.zeros(tree.n), tau, free, 1.0, 2e-4, 10, ws, books)  # compile
+
+    def once():
+        q = np.random.default_rng(0).normal(size=tree.n) * 0.05
+        qd = np.zeros(tree.n)
+        t0 = time.perf_counter()
+        done = K.rk4_run(kt, q, qd, tau, free, 1.0, 2e-4, n_steps, ws, books)
+        return (time.perf_counter() - t0) / max(done, 1) * 1e6
+    return _best_of(once, repeats)
+
+
+def dynamics_step_python_us(model: Model, *, n_steps: int = 5000, repeats: int = 3) -> float:
+    """The same step driven from Python one call at a time (Dynamics.step), like Pinocchio's."""
+    from .dynamics import LOCK_SURFACE, Dynamics
+    d = Dynamics(model.tree())
+    tau = np.zeros(18)
+
+    def once():
+        q = np.random.default_rng(0).normal(size=18) * 0.05
+        qd = np.zeros(18)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            r = d.step(q=q, qd=qd, tau=tau, dt=2e-4, locked=LOCK_SURFACE)
+            q, qd = r.q, r.qd
+        return (time.perf_counter() - t0) / n_steps * 1e6
+    return _best_of(once, repeats)
+
+
+def reference_step_us(model: Model, *, n_steps: int = 20000, repeats: int = 3) -> float | None:
+    """Pinocchio's Python-driven step (crba + nonLinearEffects + solve + integrate) on the
+    same model from its URDF; None when Pinocchio is not installed."""
+    try:
+        from .pinocchio_ref import time_pinocchio_step
+    except ImportError:
+        return None
+    return _best_of(lambda: time_pinocchio_step(model, n_steps=n_steps), repeats)
+
+
+FIGURES: dict[str, Callable[..., dict]] = {}
+
+
+def figure(name: str):
+    """Register a benchmark group; later issues add theirs (walk, graph, vision)."""
+    def deco(fn):
+        FIGURES[name] = fn
+        return fn
+    return deco
+
+
+@figure("dynamics")
+def _dynamics(model: Model, quick: bool) -> dict:
+    n = 5000 if quick else 20000
+    ours = dynamics_step_us(model, n_steps=n)
+    ref = reference_step_us(model, n_steps=n // 2)
+    out = {
+        "dynamics_step_us": round(ours, 3),
+        "dynamics_step_python_us": round(dynamics_step_python_us(model, n_steps=n // 4), 3),
+        "reference_step_us": None if ref is None else round(ref, 3),
+        "dynamics_step_ratio": None if ref is None else round(ours / ref, 4),
+        "walk_30s_dynamics_only_s": round(ours * 150_000 * 1e-6, 3),
+    }
+    return out
+
+
+def machine() -> dict:
+    import os
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count()}
+
+
+def run_all(model: Model, *, only: list[str] | None = None, quick: bool = False, progress=None) -> dict:
+    out: dict = {}
+    for name, fn in FIGURES.items():
+        if only and name not in only:
+            continue
+        if progress:
+            progress(f"bench: {name} ...")
+        out.update(fn(model, quick))
+    out["machine"] = machine()
+    return out
