@@ -89,6 +89,9 @@ class ModelConfig:
     slip_damping_kf1: float
     open_choices: Mapping[str, OpenChoice]
     support_side: str
+    fall_head_height: float = 1.0
+    stabilization_rate: float = 50.0
+    airborne_clearance: float = 0.005
     source: str = field(default="<memory>", compare=False)
 
     @property
@@ -229,7 +232,7 @@ def _open_choice(path: str, d) -> OpenChoice:
 def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
     """Validate an already-parsed YAML document and build a :class:`ModelConfig`."""
     top = _mapping("<file>", data)
-    _keys("", top, ("paper", "assumptions", "open_choices", "initial_state"))
+    _keys("", top, ("paper", "assumptions", "open_choices", "initial_state", "simulation"))
 
     paper = _mapping("paper", top["paper"])
     _keys("paper", paper, ("gravity", "sampling_time_ns", "links", "friction",
@@ -291,6 +294,12 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
     if side not in ("left", "right"):
         raise ConfigError("initial_state.support_side", f"expected 'left' or 'right', got {side!r}", side)
 
+    sim = _mapping("simulation", top["simulation"])
+    _keys("simulation", sim, ("fall_head_height", "constraint_stabilization_rate", "airborne_clearance"))
+    fall_h = _number("simulation.fall_head_height", sim["fall_head_height"], positive=True)
+    rate = _number("simulation.constraint_stabilization_rate", sim["constraint_stabilization_rate"], nonneg=True)
+    clear = _number("simulation.airborne_clearance", sim["airborne_clearance"], nonneg=True)
+
     return ModelConfig(
         gravity=gravity, sampling_time_ns=dt, links=MappingProxyType(links),
         mu_static=mu_s, mu_kinetic=mu_k, psi_desired=psi_d, kp_x=kp_x, kp_y=kp_y,
@@ -302,7 +311,8 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
         upper_body_box=_vector("assumptions.upper_body_box", asm["upper_body_box"], 3, positive=True),
         head_radius=_number("assumptions.head_radius", asm["head_radius"], positive=True),
         slip_damping_kf1=_number("assumptions.slip_damping_kf1", asm["slip_damping_kf1"], nonneg=True),
-        open_choices=MappingProxyType(open_choices), support_side=side, source=source,
+        open_choices=MappingProxyType(open_choices), support_side=side,
+        fall_head_height=fall_h, stabilization_rate=rate, airborne_clearance=clear, source=source,
     )
 
 

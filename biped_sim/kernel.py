@@ -35,16 +35,17 @@ _JIT = dict(cache=True, fastmath=False, nogil=True)
 
 
 def pack(tree: KinematicTree) -> KTree:
-    """Contiguous float64/int64 copies of a tree's arrays, as the kernel takes them."""
+    """Contiguous, writable float64/int64 copies of a tree's arrays, as the kernel takes them.
+
+    Always copies: numba types a read-only array differently from a writable one, and
+    one array type per argument keeps the kernel compiled once.
+    """
+    def c(a, dt):
+        return np.array(a, dtype=dt, order="C", copy=True)
     return KTree(
-        parent=np.ascontiguousarray(tree.parent, dtype=np.int64),
-        jtype=np.ascontiguousarray(tree.jtype, dtype=np.int64),
-        axis=np.ascontiguousarray(tree.axis, dtype=np.float64),
-        p_hat=np.ascontiguousarray(tree.p_hat, dtype=np.float64),
-        mass=np.ascontiguousarray(tree.mass, dtype=np.float64),
-        com=np.ascontiguousarray(tree.com, dtype=np.float64),
-        inertia=np.ascontiguousarray(tree.inertia, dtype=np.float64),
-        damping=np.ascontiguousarray(tree.damping, dtype=np.float64),
+        parent=c(tree.parent, np.int64), jtype=c(tree.jtype, np.int64), axis=c(tree.axis, np.float64),
+        p_hat=c(tree.p_hat, np.float64), mass=c(tree.mass, np.float64), com=c(tree.com, np.float64),
+        inertia=c(tree.inertia, np.float64), damping=c(tree.damping, np.float64),
         gravity=float(tree.gravity),
     )
 

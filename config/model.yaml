@@ -133,3 +133,9 @@ open_choices:
 
 initial_state:
   support_side: left                # the supporting foot at t = 0 (left or right)
+
+simulation:
+  fall_head_height: 1.0             # the run ends as a fall when the head top is below this [m]
+  constraint_stabilization_rate: 50.0  # Baumgarte rate of the contact/stop rows [1/s]; corrects round-off drift only
+  airborne_clearance: 0.005         # the free foot counts as airborne (exchange rule) once both sole points are this high [m]
+

@@ -1,0 +1,1022 @@
+"""Hybrid contact dynamics kernel (numba): contact forces, friction, impacts, events.
+
+The supporting foot is the root of the tree: its contact is the locked or free
+coordinates y1 (slip) and q1 (pivot), so the dimension of Eq. 15 changes with the
+gait mode.  The other foot's heel and toe points, and the joint range stops, are
+unilateral constraints solved together with Eq. 15 at every RK4 stage:
+
+    M_ff q_ddot_f = tau_f - h_f - g_f - D q_dot_f + sum_r G_r^T lambda_r + e_y1 (-mu_k s N_sup)
+    J_r q_ddot    = -J_dot_r q_dot - 2 a J_r q_dot - a^2 phi_r          (each active row r)
+
+Sticking contact rows are the point's y and z (G = J); a slipping point has only its
+normal row with the kinetic friction folded into its force column
+(G = J_z - mu_k s J_y, s the sign of the slip velocity).  A slipping support foot
+gets the kinetic friction -mu_k s N_sup on y1 (Eq. 14) where N_sup, the support's
+normal force, is itself affine in q_ddot (``ws.ar``).  ``a`` is a Baumgarte rate that
+only corrects round-off drift.
+
+Everything here is compiled and allocation-free; :mod:`biped_sim.plant` drives it
+and owns the decisions that change the tree (support exchange).
+
+Mode array (int64, ``MODE_LEN``):
+
+=====  ====================================================================
+index  meaning
+=====  ====================================================================
+0      support y1 free (support foot slipping)
+1      support q1 free (point contact: tiptoe on the toe, or on the heel)
+2      support slip sign s (+1/-1: sign of y1_dot while slipping)
+3, 4   free-foot toe, heel in contact (0/1)
+5      free-foot tangential state: 1 stick, 2 slip (while in contact)
+6      free-foot slip sign
+7      free-foot point carrying the stick (tangential) row: 0 toe, 1 heel
+8      free foot fully airborne since the last support exchange (0/1)
+9..    joint stop k active (0/1)
+=====  ====================================================================
+
+Both sole points of a foot lying on the floor have the same horizontal velocity
+(a flat foot only pitches), so a foot sticks or slips as a whole: one tangential
+row carries its friction, whose cone is checked against the sum of its normal forces.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numba as nb
+import numpy as np
+
+from .kernel import _JIT, _bias, _joint_transforms, _mass_matrix
+
+AIR, STICK, SLIP = 0, 1, 2
+M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_STOP = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+MAX_STOPS = 8
+MODE_LEN = M_STOP + MAX_STOPS
+MAX_ROWS = 4 + MAX_STOPS
+
+# forces/powers array (float64, F_LEN)
+F_NSUP, F_FSUP, F_TAU1, F_NHEEL, F_NTOE = 0, 1, 2, 3, 4
+F_LN = 5            # 5, 6: free toe/heel normal force [N]
+F_LT = 7            # 7, 8: free toe/heel tangential force [N]
+F_PFRIC = 9         # friction power (<= 0) [W]
+F_PCON = 10         # power of the constraint forces along their rows (drift; ~0) [W]
+F_PSTOP = 11        # power of the stop forces [W]
+F_STOP = 12         # 12.. stop forces
+F_LEN = F_STOP + MAX_STOPS
+
+# books (float64, B_LEN): integrated over the run
+B_INPUT, B_VISC, B_FRIC, B_CON, B_STOP, B_IMPACT, B_STOPIMP = 0, 1, 2, 3, 4, 5, 6
+B_LEN = 7
+
+# fs: float state carried with the mode: [anchor y of the stick row (tree ground frame) [m],
+#     world z of the tree's ground frame [m]]
+FS_ANCHOR, FS_ROOTZ = 0, 1
+FS_LEN = 2
+
+Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
+                        "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
+                        "fall_head_z need_airborne clearance")
+CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt")
+
+
+def cworkspace(n: int) -> CWork:
+    z = np.zeros
+    return CWork(WR=z((n, 3, 3)), Wp=z((n, 3)), J=z((MAX_ROWS, n)), Jd=z(MAX_ROWS), G=z((MAX_ROWS + 1, n)),
+                 X=z((MAX_ROWS + 2, n)), A=z((MAX_ROWS + 1, MAX_ROWS + 1)), rhsA=z(MAX_ROWS + 1),
+                 sol=z(MAX_ROWS + 1), phi=z(MAX_ROWS), rows_kind=np.zeros(MAX_ROWS, dtype=np.int64),
+                 rows_pt=np.zeros(MAX_ROWS, dtype=np.int64), qdd=z(n), forces=z(F_LEN), W_vpt=z((2, 3)))
+
+
+# ----------------------------------------------------------------------------- kinematics helpers
+
+@nb.njit(**_JIT)
+def world_frames(kt, ws, WR, Wp):
+    """World rotation/origin of every body (root frame at the origin), from ws.R, ws.ph."""
+    n = kt.mass.shape[0]
+    for i in range(n):
+        p = kt.parent[i]
+        if p < 0:
+            for r in range(3):
+                for c in range(3):
+                    WR[i, r, c] = ws.R[i, r, c]
+                Wp[i, r] = ws.ph[i, r]
+        else:
+            for r in range(3):
+                acc = 0.0
+                for c in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += WR[p, r, k] * ws.R[i, k, c]
+                    WR[i, r, c] = s
+                    acc += WR[p, r, c] * ws.ph[i, c]
+                Wp[i, r] = Wp[p, r] + acc
+
+
+@nb.njit(**_JIT)
+def point_world(WR, Wp, b, off, out):
+    for r in range(3):
+        out[r] = Wp[b, r] + WR[b, r, 0] * off[0] + WR[b, r, 1] * off[1] + WR[b, r, 2] * off[2]
+
+
+@nb.njit(**_JIT)
+def point_jac_row(kt, WR, Wp, b, off, comp, row):
+    """Row ``comp`` (0 x, 1 y, 2 z) of the world position Jacobian of a point of body b."""
+    n = kt.mass.shape[0]
+    for j in range(n):
+        row[j] = 0.0
+    P = np.empty(3)
+    point_world(WR, Wp, b, off, P)
+    j = b
+    while j >= 0:
+        p = kt.parent[j]
+        # joint axis in world: parent's world rotation times the axis
+        a0 = kt.axis[j, 0]
+        a1 = kt.axis[j, 1]
+        a2 = kt.axis[j, 2]
+        if p >= 0:
+            w0 = WR[p, 0, 0] * a0 + WR[p, 0, 1] * a1 + WR[p, 0, 2] * a2
+            w1 = WR[p, 1, 0] * a0 + WR[p, 1, 1] * a1 + WR[p, 1, 2] * a2
+            w2 = WR[p, 2, 0] * a0 + WR[p, 2, 1] * a1 + WR[p, 2, 2] * a2
+        else:
+            w0, w1, w2 = a0, a1, a2
+        if kt.jtype[j] == 1:
+            v = (w0, w1, w2)
+            row[j] = v[comp]
+        else:
+            d0, d1, d2 = P[0] - Wp[j, 0], P[1] - Wp[j, 1], P[2] - Wp[j, 2]
+            c0 = w1 * d2 - w2 * d1
+            c1 = w2 * d0 - w0 * d2
+            c2 = w0 * d1 - w1 * d0
+            v = (c0, c1, c2)
+            row[j] = v[comp]
+        j = p
+
+
+@nb.njit(**_JIT)
+def point_bias_acc(kt, ws, WR, b, off, comp):
+    """Component ``comp`` of J_dot q_dot for a point of body b (world axes), using the
+    qdd = 0 accelerations of the last _bias call (which include +g on the root)."""
+    w0, w1, w2 = ws.w[b, 0], ws.w[b, 1], ws.w[b, 2]
+    d0, d1, d2 = ws.wd[b, 0], ws.wd[b, 1], ws.wd[b, 2]
+    r0, r1, r2 = off[0], off[1], off[2]
+    c0 = w1 * r2 - w2 * r1
+    c1 = w2 * r0 - w0 * r2
+    c2 = w0 * r1 - w1 * r0
+    a0 = ws.a[b, 0] + (d1 * r2 - d2 * r1) + (w1 * c2 - w2 * c1)
+    a1 = ws.a[b, 1] + (d2 * r0 - d0 * r2) + (w2 * c0 - w0 * c2)
+    a2 = ws.a[b, 2] + (d0 * r1 - d1 * r0) + (w0 * c1 - w1 * c0)
+    acc = WR[b, comp, 0] * a0 + WR[b, comp, 1] * a1 + WR[b, comp, 2] * a2
+    if comp == 2:
+        acc -= kt.gravity
+    return acc
+
+
+# ----------------------------------------------------------------------------- small dense solve
+
+@nb.njit(**_JIT)
+def _gauss(A, rhs, m, sol):
+    """Solve A[:m,:m] sol = rhs[:m] by Gaussian elimination with partial pivoting (in place)."""
+    for c in range(m):
+        piv = c
+        best = abs(A[c, c])
+        for r in range(c + 1, m):
+            if abs(A[r, c]) > best:
+                best = abs(A[r, c])
+                piv = r
+        if best < 1e-300:
+            return False
+        if piv != c:
+            for k in range(m):
+                t = A[c, k]
+                A[c, k] = A[piv, k]
+                A[piv, k] = t
+            t = rhs[c]
+            rhs[c] = rhs[piv]
+            rhs[piv] = t
+        for r in range(c + 1, m):
+            f = A[r, c] / A[c, c]
+            if f != 0.0:
+                for k in range(c, m):
+                    A[r, k] -= f * A[c, k]
+                rhs[r] -= f * rhs[c]
+    for r in range(m - 1, -1, -1):
+        s = rhs[r]
+        for k in range(r + 1, m):
+            s -= A[r, k] * sol[k]
+        sol[r] = s / A[r, r]
+    return True
+
+
+@nb.njit(**_JIT)
+def _chol(M, free, L):
+    k = free.shape[0]
+    for a in range(k):
+        ia = free[a]
+        for bb in range(a + 1):
+            s = M[ia, free[bb]]
+            for c in range(bb):
+                s -= L[a, c] * L[bb, c]
+            if a == bb:
+                if s <= 0.0:
+                    return False
+                L[a, a] = math.sqrt(s)
+            else:
+                L[a, bb] = s / L[bb, bb]
+    return True
+
+
+@nb.njit(**_JIT)
+def _chol_solve(L, free, rhs_full, y, out_full):
+    """out_full[free] = M_ff^-1 rhs_full[free] using the factor L; out elsewhere 0."""
+    k = free.shape[0]
+    n = out_full.shape[0]
+    for a in range(k):
+        s = rhs_full[free[a]]
+        for c in range(a):
+            s -= L[a, c] * y[c]
+        y[a] = s / L[a, a]
+    for a in range(k - 1, -1, -1):
+        s = y[a]
+        for c in range(a + 1, k):
+            s -= L[c, a] * y[c]
+        y[a] = s / L[a, a]
+    for i in range(n):
+        out_full[i] = 0.0
+    for a in range(k):
+        out_full[free[a]] = y[a]
+
+
+# ----------------------------------------------------------------------------- one dynamics stage
+
+@nb.njit(**_JIT)
+def free_set(mode, n, out):
+    """Fill ``out`` with the free coordinate indices for ``mode``; return their count."""
+    k = 0
+    if mode[M_Y1] == 1:
+        out[k] = 0
+        k += 1
+    if mode[M_Q1] == 1:
+        out[k] = 1
+        k += 1
+    for i in range(2, n):
+        out[k] = i
+        k += 1
+    return k
+
+
+@nb.njit(**_JIT)
+def _free_contact(mode):
+    return mode[M_CT] == 1 or mode[M_CH] == 1
+
+
+@nb.njit(**_JIT)
+def _assemble_rows(kt, geo, q, mode, fs, ws, cw, with_bias, stick_attempt, new_pt, new_stop):
+    """Constraint rows (cw.J, cw.Jd, cw.phi) and force columns (cw.G) of the active
+    contacts and stops; returns their number.  World frames must be in cw.WR/cw.Wp.
+
+    ``stick_attempt`` forces a stick (tangential) row for the free foot, ``new_pt`` /
+    ``new_stop`` add a contact point / stop that is not active yet (impacts).
+    """
+    n = q.shape[0]
+    m = 0
+    ct = mode[M_CT] == 1 or new_pt == 0
+    ch = mode[M_CH] == 1 or new_pt == 1
+    stick = stick_attempt or mode[M_FT] == STICK
+    Pw = np.empty(3)
+    for pt in range(2):
+        if not (ct if pt == 0 else ch):
+            continue
+        off = geo.pts_free[pt]
+        point_world(cw.WR, cw.Wp, geo.foot_body, off, Pw)
+        point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, off, 2, cw.J[m])
+        cw.Jd[m] = point_bias_acc(kt, ws, cw.WR, geo.foot_body, off, 2) if with_bias else 0.0
+        cw.phi[m] = Pw[2] + fs[FS_ROOTZ]
+        cw.rows_kind[m] = 0
+        cw.rows_pt[m] = pt
+        if not stick:
+            point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, off, 1, cw.G[m])
+            s = mode[M_FS]
+            for j in range(n):
+                cw.G[m, j] = cw.J[m, j] - geo.mu_k * s * cw.G[m, j]
+        else:
+            for j in range(n):
+                cw.G[m, j] = cw.J[m, j]
+        m += 1
+    if stick and (ct or ch):
+        ap = mode[M_AP]
+        if not (ct if ap == 0 else ch):
+            ap = 0 if ct else 1
+        off = geo.pts_free[ap]
+        point_world(cw.WR, cw.Wp, geo.foot_body, off, Pw)
+        point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, off, 1, cw.J[m])
+        cw.Jd[m] = point_bias_acc(kt, ws, cw.WR, geo.foot_body, off, 1) if with_bias else 0.0
+        cw.phi[m] = Pw[1] - fs[FS_ANCHOR]
+        cw.rows_kind[m] = 1
+        cw.rows_pt[m] = ap
+        for j in range(n):
+            cw.G[m, j] = cw.J[m, j]
+        m += 1
+    for k in range(geo.n_stops):
+        if mode[M_STOP + k] == 1 or k == new_stop:
+            j0 = geo.stop_idx[k]
+            for j in range(n):
+                cw.J[m, j] = 0.0
+                cw.G[m, j] = 0.0
+            cw.J[m, j0] = 1.0
+            cw.G[m, j0] = 1.0
+            cw.Jd[m] = 0.0
+            cw.phi[m] = q[j0] - geo.stop_lim[k]
+            cw.rows_kind[m] = 2 + k
+            cw.rows_pt[m] = -1
+            m += 1
+    return m
+
+
+@nb.njit(**_JIT)
+def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
+    """Accelerations (cw.qdd) and contact forces/powers (cw.forces) for one state and mode.
+
+    Returns False if M restricted to the free coordinates, or the contact system, is singular.
+    """
+    n = q.shape[0]
+    nf = free_set(mode, n, free_buf)
+    free = free_buf[:nf]
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    _bias(kt, q, qd, 1.0, ws)
+    _mass_matrix(kt, ws)
+    F = cw.forces
+    for i in range(F_LEN):
+        F[i] = 0.0
+    m = 0
+    if _free_contact(mode) or geo.n_stops > 0:
+        world_frames(kt, ws, cw.WR, cw.Wp)
+        m = _assemble_rows(kt, geo, q, mode, fs, ws, cw, True, False, -1, -1)
+    alpha = geo.alpha
+    sup_slip = mode[M_Y1] == 1
+    if not _chol(ws.M, free, ws.L):
+        return False
+    rhs = ws.rhs
+    for i in range(n):
+        rhs[i] = tau[i] - ws.b[i] - kt.damping[i] * qd[i]
+    _chol_solve(ws.L, free, rhs, ws.y, cw.X[0])
+    for r in range(m):
+        _chol_solve(ws.L, free, cw.G[r], ws.y, cw.X[1 + r])
+    if sup_slip:
+        for j in range(n):
+            cw.G[m, j] = 0.0
+        cw.G[m, 0] = -geo.mu_k * mode[M_SS]
+        _chol_solve(ws.L, free, cw.G[m], ws.y, cw.X[1 + m])
+    msz = m + (1 if sup_slip else 0)
+    for r in range(m):
+        vel = 0.0
+        jx = 0.0
+        for j in range(n):
+            vel += cw.J[r, j] * qd[j]
+            jx += cw.J[r, j] * cw.X[0, j]
+        beta = -cw.Jd[r] - 2.0 * alpha * vel - alpha * alpha * cw.phi[r]
+        cw.rhsA[r] = beta - jx
+        for c in range(msz):
+            acc = 0.0
+            for j in range(n):
+                acc += cw.J[r, j] * cw.X[1 + c, j]
+            cw.A[r, c] = acc
+    f0z = ws.f[0, 2]
+    if sup_slip:
+        # N_sup = ar . q_ddot + f0z - sum of the free foot's normal forces
+        r = m
+        ax = 0.0
+        for j in range(n):
+            ax += ws.ar[j] * cw.X[0, j]
+        cw.rhsA[r] = f0z + ax
+        for c in range(msz):
+            acc = 0.0
+            for j in range(n):
+                acc += ws.ar[j] * cw.X[1 + c, j]
+            cw.A[r, c] = -acc
+        for c in range(m):
+            if cw.rows_kind[c] == 0:
+                cw.A[r, c] += 1.0
+        cw.A[r, m] += 1.0
+    if msz > 0:
+        if not _gauss(cw.A, cw.rhsA, msz, cw.sol):
+            return False
+    qdd = cw.qdd
+    for j in range(n):
+        acc = cw.X[0, j]
+        for c in range(msz):
+            acc += cw.X[1 + c, j] * cw.sol[c]
+        qdd[j] = acc
+    Nfree = 0.0
+    for r in range(m):
+        kind = cw.rows_kind[r]
+        lam = cw.sol[r]
+        if kind == 0:
+            pt = cw.rows_pt[r]
+            F[F_LN + pt] = lam
+            Nfree += lam
+            if mode[M_FT] == SLIP:
+                F[F_LT + pt] = -geo.mu_k * mode[M_FS] * lam
+        elif kind == 1:
+            F[F_LT + cw.rows_pt[r]] += lam
+        else:
+            F[F_STOP + kind - 2] = lam
+    ar_q = 0.0
+    for j in range(n):
+        ar_q += ws.ar[j] * qdd[j]
+    Nsup = ar_q + f0z - Nfree
+    F[F_NSUP] = Nsup
+    for c0 in range(2):
+        react = ws.b[c0] + kt.damping[c0] * qd[c0] - tau[c0]
+        for j in range(n):
+            react += ws.M[c0, j] * qdd[j]
+        for r in range(msz):
+            react -= cw.G[r, c0] * cw.sol[r]
+        if c0 == 0:
+            F[F_FSUP] = react if mode[M_Y1] == 0 else -geo.mu_k * mode[M_SS] * Nsup
+        else:
+            F[F_TAU1] = react if mode[M_Q1] == 0 else 0.0
+    if mode[M_Q1] == 0:
+        if geo.pivot_is_toe:
+            nh = -F[F_TAU1] / geo.foot_len
+            F[F_NHEEL] = nh
+            F[F_NTOE] = Nsup - nh
+        else:
+            nt = F[F_TAU1] / geo.foot_len
+            F[F_NTOE] = nt
+            F[F_NHEEL] = Nsup - nt
+    elif geo.pivot_is_toe:
+        F[F_NTOE] = Nsup
+    else:
+        F[F_NHEEL] = Nsup
+    # powers: sliding friction (<= 0), constraint drift work, stop work
+    pf = 0.0
+    pc = 0.0
+    ps = 0.0
+    if sup_slip:
+        pf += F[F_FSUP] * qd[0]
+    for r in range(m):
+        kind = cw.rows_kind[r]
+        lam = cw.sol[r]
+        vel = 0.0
+        for j in range(n):
+            vel += cw.J[r, j] * qd[j]
+        if kind == 0:
+            pc += lam * vel
+            if mode[M_FT] == SLIP:
+                pt = cw.rows_pt[r]
+                vt = _point_vel(kt, cw, geo.foot_body, geo.pts_free[pt], 1, qd)
+                pf += F[F_LT + pt] * vt
+        elif kind == 1:
+            pc += lam * vel
+        else:
+            ps += lam * vel
+    F[F_PFRIC] = pf
+    F[F_PCON] = pc
+    F[F_PSTOP] = ps
+    return True
+
+
+@nb.njit(**_JIT)
+def _point_vel(kt, cw, b, off, comp, qd):
+    n = qd.shape[0]
+    row = np.empty(n)
+    point_jac_row(kt, cw.WR, cw.Wp, b, off, comp, row)
+    v = 0.0
+    for j in range(n):
+        v += row[j] * qd[j]
+    return v
+
+
+# ----------------------------------------------------------------------------- impact
+
+@nb.njit(**_JIT)
+def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt, ws, cw, free_buf, books):
+    """Perfectly plastic impact (restitution 0) on ``qd`` in place; returns the free foot's
+    tangential state afterwards (STICK or SLIP), or -1 if singular.
+
+    Every active contact row and the new one (a free-foot point ``new_pt``, a coordinate
+    ``lock_coord`` (0 y1, 1 q1) being locked, or a stop ``new_stop``) gets zero velocity
+    from an impulse.  The free foot's tangential impulse is first tried sticking; if it
+    would leave the static cone (|P_t| > mu_s sum P_n) the foot slides with the kinetic
+    impulse -mu_k s P_n, s the sign of the pre-impact slip velocity.  ``stick_attempt`` 2
+    forces sticking without the cone check: at a slip reversal the slip velocity is
+    already ~0, the impulse is round-off, and the next force check decides.  The kinetic energy
+    lost is added to books[B_IMPACT] (or books[B_STOPIMP] when only a stop is hit).
+    """
+    n = q.shape[0]
+    nf = free_set(mode, n, free_buf)
+    free = free_buf[:nf]
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    _mass_matrix(kt, ws)
+    world_frames(kt, ws, cw.WR, cw.Wp)
+    KE0 = 0.0
+    for i in range(n):
+        for j in range(n):
+            KE0 += 0.5 * qd[i] * ws.M[i, j] * qd[j]
+    if not _chol(ws.M, free, ws.L):
+        return -1
+    any_contact = mode[M_CT] == 1 or mode[M_CH] == 1 or new_pt >= 0
+    want_stick = stick_attempt > 0 or (new_pt >= 0 and not (mode[M_CT] == 1 or mode[M_CH] == 1)) \
+        or mode[M_FT] == STICK
+    result = STICK if want_stick else SLIP
+    if new_pt >= 0 and not (mode[M_CT] == 1 or mode[M_CH] == 1):
+        mode[M_AP] = new_pt
+    m = 0
+    for attempt in range(6):
+        any_contact = mode[M_CT] == 1 or mode[M_CH] == 1 or new_pt >= 0
+        sliding_now = any_contact and not want_stick
+        if sliding_now and result == SLIP and stick_attempt > 0:
+            # sign of the pre-impact slip velocity of the stick point
+            ap = mode[M_AP]
+            vt = _point_vel(kt, cw, geo.foot_body, geo.pts_free[ap], 1, qd)
+            mode[M_FS] = 1 if vt > 0.0 else -1
+        saved_ft = mode[M_FT]
+        mode[M_FT] = STICK if want_stick else SLIP
+        m = _assemble_rows(kt, geo, q, mode, fs, ws, cw, False, want_stick and any_contact, new_pt, new_stop)
+        mode[M_FT] = saved_ft
+        if lock_coord >= 0:
+            for j in range(n):
+                cw.J[m, j] = 0.0
+                cw.G[m, j] = 0.0
+            cw.J[m, lock_coord] = 1.0
+            cw.G[m, lock_coord] = 1.0
+            cw.rows_kind[m] = -1
+            cw.rows_pt[m] = -1
+            m += 1
+        for r in range(m):
+            _chol_solve(ws.L, free, cw.G[r], ws.y, cw.X[1 + r])
+        for r in range(m):
+            v = 0.0
+            for j in range(n):
+                v += cw.J[r, j] * qd[j]
+            cw.rhsA[r] = -v
+            for c in range(m):
+                acc = 0.0
+                for j in range(n):
+                    acc += cw.J[r, j] * cw.X[1 + c, j]
+                cw.A[r, c] = acc
+        if m > 0 and not _gauss(cw.A, cw.rhsA, m, cw.sol):
+            return -1
+        # unilateral: an existing contact or stop that would pull separates instead
+        worst = -1
+        wval = -TOL_P
+        for r in range(m):
+            kind = cw.rows_kind[r]
+            if kind == 0 and cw.rows_pt[r] != new_pt and cw.sol[r] < wval:
+                worst = r
+                wval = cw.sol[r]
+            elif kind >= 2 and kind - 2 != new_stop and geo.stop_sign[kind - 2] * cw.sol[r] < wval:
+                worst = r
+                wval = geo.stop_sign[kind - 2] * cw.sol[r]
+        if worst >= 0:
+            kind = cw.rows_kind[worst]
+            if kind == 0:
+                pt = cw.rows_pt[worst]
+                mode[M_CT + pt] = 0
+                if mode[M_AP] == pt:
+                    mode[M_AP] = 1 - pt
+            else:
+                mode[M_STOP + kind - 2] = 0
+            continue
+        if want_stick and any_contact and stick_attempt != 2:
+            pn = 0.0
+            pt_ = 0.0
+            for r in range(m):
+                if cw.rows_kind[r] == 0:
+                    pn += cw.sol[r]
+                elif cw.rows_kind[r] == 1:
+                    pt_ = cw.sol[r]
+            if abs(pt_) > geo.mu_s * max(pn, 0.0):
+                want_stick = False
+                result = SLIP
+                continue
+        break
+    any_contact = mode[M_CT] == 1 or mode[M_CH] == 1 or new_pt >= 0
+    for j in range(n):
+        acc = 0.0
+        for c in range(m):
+            acc += cw.X[1 + c, j] * cw.sol[c]
+        qd[j] += acc
+    KE1 = 0.0
+    for i in range(n):
+        for j in range(n):
+            KE1 += 0.5 * qd[i] * ws.M[i, j] * qd[j]
+    if new_stop >= 0 and new_pt < 0 and lock_coord < 0:
+        books[B_STOPIMP] += KE0 - KE1
+    else:
+        books[B_IMPACT] += KE0 - KE1
+    if any_contact:
+        mode[M_FT] = result
+        if result == STICK:
+            # anchor the stick row where the point is now
+            Pw = np.empty(3)
+            point_world(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[mode[M_AP]], Pw)
+            fs[FS_ANCHOR] = Pw[1]
+    if new_pt >= 0:
+        mode[M_CT + new_pt] = 1
+    if new_stop >= 0:
+        mode[M_STOP + new_stop] = 1
+    return result
+
+
+# ----------------------------------------------------------------------------- events
+
+# event kinds recorded in the event buffer
+EV_TOUCHDOWN, EV_LIFTOFF, EV_FREE_SLIP, EV_FREE_STICK, EV_SUP_POINT, EV_SUP_FLAT = 1, 2, 3, 4, 5, 6
+EV_SUP_SLIP, EV_SUP_STICK, EV_STOP_HIT, EV_STOP_RELEASE = 7, 8, 9, 10
+EVENT_NAMES = {EV_TOUCHDOWN: "touchdown", EV_LIFTOFF: "liftoff", EV_FREE_SLIP: "free_slip",
+               EV_FREE_STICK: "free_stick", EV_SUP_POINT: "support_point", EV_SUP_FLAT: "support_flat",
+               EV_SUP_SLIP: "support_slip", EV_SUP_STICK: "support_stick", EV_STOP_HIT: "stop_hit",
+               EV_STOP_RELEASE: "stop_release"}
+# return codes of advance()
+R_DONE, R_EXCHANGE, R_REPIVOT, R_SUP_LIFTOFF, R_FALL_LINK, R_FALL_HEAD, R_NONFINITE, R_SINGULAR, R_EVENTS = \
+    0, 1, 2, 3, 4, 5, 6, 7, 8
+N_EVCAND = 5 + MAX_STOPS
+TOL_F = 1e-9        # N: force thresholds (a contact force of -1e-9 N is still zero)
+TOL_G = 1e-11       # m, m/s, rad: event location tolerance
+TOL_P = 1e-9        # N s: an impulse of -1e-9 N s is round-off, not a pull
+EVBUF = 64
+
+
+@nb.njit(**_JIT)
+def _record(ev, evn, kind, arg, t):
+    i = evn[0]
+    if i < ev.shape[0]:
+        ev[i, 0] = kind
+        ev[i, 1] = arg
+        ev[i, 2] = t
+        evn[0] = i + 1
+
+
+@nb.njit(**_JIT)
+def _point_zv(kt, cw, b, off, qd, rootz, out):
+    """(world z [m], z velocity [m/s], y velocity [m/s]) of a body point; frames in cw."""
+    n = qd.shape[0]
+    P = np.empty(3)
+    point_world(cw.WR, cw.Wp, b, off, P)
+    row = np.empty(n)
+    point_jac_row(kt, cw.WR, cw.Wp, b, off, 2, row)
+    vz = 0.0
+    for j in range(n):
+        vz += row[j] * qd[j]
+    point_jac_row(kt, cw.WR, cw.Wp, b, off, 1, row)
+    vy = 0.0
+    for j in range(n):
+        vy += row[j] * qd[j]
+    out[0] = P[2] + rootz
+    out[1] = vz
+    out[2] = vy
+
+
+@nb.njit(**_JIT)
+def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
+    """Event functions g (they cross from >= 0 to < 0 at the event), derivatives gd, kind flag."""
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, cw.WR, cw.Wp)
+    rootz = fs[FS_ROOTZ]
+    zv = np.empty(3)
+    for c in range(N_EVCAND):
+        g[c] = np.inf
+        gd[c] = 0.0
+        is_pos[c] = 1
+    for pt in range(2):
+        if mode[M_CT + pt] == 0:
+            _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
+            g[pt] = zv[0]
+            gd[pt] = zv[1]
+    if mode[M_Q1] == 1:
+        other = 1 if geo.pivot_is_toe else 0
+        _point_zv(kt, cw, geo.sup_body, geo.pts_sup[other], qd, rootz, zv)
+        g[2] = zv[0]
+        gd[2] = zv[1]
+    if mode[M_Y1] == 1:
+        g[3] = mode[M_SS] * qd[0]
+        is_pos[3] = 0
+    if _free_contact(mode) and mode[M_FT] == SLIP:
+        ap = mode[M_AP]
+        if mode[M_CT + ap] == 0:
+            ap = 1 - ap
+        _point_zv(kt, cw, geo.foot_body, geo.pts_free[ap], qd, rootz, zv)
+        g[4] = mode[M_FS] * zv[2]
+        is_pos[4] = 0
+    for k in range(geo.n_stops):
+        if mode[M_STOP + k] == 0:
+            j0 = geo.stop_idx[k]
+            g[5 + k] = geo.stop_sign[k] * (q[j0] - geo.stop_lim[k])
+            gd[5 + k] = geo.stop_sign[k] * qd[j0]
+
+
+@nb.njit(**_JIT)
+def _hermite_root(g0, d0, g1, d1, h):
+    """Fraction in [0, 1] where the cubic Hermite interpolant of g crosses zero (bisection)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        s = 0.5 * (lo + hi)
+        s2 = s * s
+        s3 = s2 * s
+        val = (2 * s3 - 3 * s2 + 1) * g0 + (s3 - 2 * s2 + s) * h * d0 + (-2 * s3 + 3 * s2) * g1 + (s3 - s2) * h * d1
+        if val > 0.0:
+            lo = s
+        else:
+            hi = s
+    return 0.5 * (lo + hi)
+
+
+@nb.njit(**_JIT)
+def _fall_check(kt, geo, cw, rootz):
+    """R_FALL_LINK if a link point other than a sole point is below the floor, R_FALL_HEAD
+    if the head top is below the configured height, else R_DONE.  Frames in cw."""
+    P = np.empty(3)
+    for c in range(geo.check_body.shape[0]):
+        point_world(cw.WR, cw.Wp, geo.check_body[c], geo.check_off[c], P)
+        if P[2] + rootz < 0.0:
+            return R_FALL_LINK
+    point_world(cw.WR, cw.Wp, geo.head_body, geo.head_off, P)
+    if P[2] + rootz < geo.fall_head_z:
+        return R_FALL_HEAD
+    return R_DONE
+
+
+@nb.njit(**_JIT)
+def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, ws, cw):
+    """Force-decided transitions at the current state; returns (changed, python_code)."""
+    # free-foot contact points: a pulling normal force releases the point
+    nsum = 0.0
+    worst = -1
+    wval = -TOL_F
+    for pt in range(2):
+        if mode[M_CT + pt] == 1:
+            nsum += F[F_LN + pt]
+            if F[F_LN + pt] < wval:
+                wval = F[F_LN + pt]
+                worst = pt
+    if worst >= 0:
+        mode[M_CT + worst] = 0
+        _record(ev, evn, EV_LIFTOFF, worst, t)
+        if mode[M_CT] == 0 and mode[M_CH] == 0:
+            mode[M_FT] = 0
+        elif mode[M_AP] == worst:
+            mode[M_AP] = 1 - worst
+            if mode[M_FT] == STICK:
+                _joint_transforms(kt, q, ws.R, ws.ph)
+                world_frames(kt, ws, cw.WR, cw.Wp)
+                Pw = np.empty(3)
+                point_world(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[mode[M_AP]], Pw)
+                fs[FS_ANCHOR] = Pw[1]
+        return True, R_DONE
+    # support foot
+    if F[F_NSUP] < -TOL_F:
+        return False, R_SUP_LIFTOFF
+    if mode[M_Q1] == 0:
+        n_near = F[F_NHEEL] if geo.pivot_is_toe else F[F_NTOE]
+        n_pivot = F[F_NTOE] if geo.pivot_is_toe else F[F_NHEEL]
+        if n_near < -TOL_F:
+            mode[M_Q1] = 1
+            _record(ev, evn, EV_SUP_POINT, 0 if geo.pivot_is_toe else 1, t)
+            return True, R_DONE
+        if n_pivot < -TOL_F:
+            return False, R_REPIVOT
+    if mode[M_Y1] == 0 and abs(F[F_FSUP]) > geo.mu_s * F[F_NSUP] + TOL_F:
+        mode[M_Y1] = 1
+        mode[M_SS] = -1 if F[F_FSUP] > 0 else 1
+        _record(ev, evn, EV_SUP_SLIP, mode[M_SS], t)
+        return True, R_DONE
+    if _free_contact(mode) and mode[M_FT] == STICK:
+        lt = F[F_LT] + F[F_LT + 1]
+        if abs(lt) > geo.mu_s * nsum + TOL_F:
+            mode[M_FT] = SLIP
+            mode[M_FS] = -1 if lt > 0 else 1
+            _record(ev, evn, EV_FREE_SLIP, mode[M_FS], t)
+            return True, R_DONE
+    for k in range(geo.n_stops):
+        if mode[M_STOP + k] == 1 and geo.stop_sign[k] * F[F_STOP + k] < -TOL_F:
+            mode[M_STOP + k] = 0
+            _record(ev, evn, EV_STOP_RELEASE, k, t)
+            return True, R_DONE
+    return False, R_DONE
+
+
+@nb.njit(**_JIT)
+def _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, qo, vo, pw):
+    """RK4 of length h from (q0, v0) given the first stage; result in (qo, vo), energy in pw."""
+    n = q0.shape[0]
+    for i in range(n):
+        kq[0, i] = k1q[i]
+        kv[0, i] = k1v[i]
+    pws = np.zeros((4, 5))
+    for c in range(5):
+        pws[0, c] = p1[c]
+    cvec = (0.0, 0.5, 0.5, 1.0)
+    for s in range(1, 4):
+        hh = cvec[s] * h
+        for i in range(n):
+            qo[i] = q0[i] + hh * kq[s - 1, i]
+            vo[i] = v0[i] + hh * kv[s - 1, i]
+        if not stage(kt, geo, qo, vo, tau, mode, fs, ws, cw, free_buf):
+            return False
+        _stage_powers(kt, vo, tau, cw.forces, pws[s])
+        for i in range(n):
+            kq[s, i] = vo[i]
+            kv[s, i] = cw.qdd[i]
+    h6 = h / 6.0
+    for i in range(n):
+        qo[i] = q0[i] + h6 * (kq[0, i] + 2.0 * kq[1, i] + 2.0 * kq[2, i] + kq[3, i])
+        vo[i] = v0[i] + h6 * (kv[0, i] + 2.0 * kv[1, i] + 2.0 * kv[2, i] + kv[3, i])
+    for c in range(5):
+        pw[c] = h6 * (pws[0, c] + 2.0 * pws[1, c] + 2.0 * pws[2, c] + pws[3, c])
+    return True
+
+
+@nb.njit(**_JIT)
+def _stage_powers(kt, v, tau, F, out):
+    pin = 0.0
+    pv = 0.0
+    for i in range(v.shape[0]):
+        pin += tau[i] * v[i]
+        pv += kt.damping[i] * v[i] * v[i]
+    out[0] = pin
+    out[1] = pv
+    out[2] = -F[F_PFRIC]
+    out[3] = F[F_PCON]
+    out[4] = F[F_PSTOP]
+
+
+@nb.njit(**_JIT)
+def _note_releases(ct0, ch0, mode, ev, evn, t):
+    """Record the contact points an impact released (their impulse would have pulled)."""
+    if ct0 == 1 and mode[M_CT] == 0:
+        _record(ev, evn, EV_LIFTOFF, 0, t)
+    if ch0 == 1 and mode[M_CH] == 0:
+        _record(ev, evn, EV_LIFTOFF, 1, t)
+    if (ct0 == 1 or ch0 == 1) and mode[M_CT] == 0 and mode[M_CH] == 0:
+        mode[M_FT] = 0
+
+
+@nb.njit(**_JIT)
+def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn, forces_out):
+    """Advance the hybrid system by up to ``dt`` [s] under constant ``tau``, in place.
+
+    Returns (code, time used [s]).  R_DONE: the whole dt was integrated.  Other codes
+    stop early at the time used, for the caller (:class:`biped_sim.plant.Plant`) to act:
+    R_EXCHANGE (the free foot just stuck: a support exchange is possible), R_REPIVOT
+    (the flat support foot wants to rock on its other sole point), R_SUP_LIFTOFF (the
+    support's normal force would pull), falls, a non-finite state (the last finite
+    state is kept) or a singular system.  Events inside the step are located to
+    TOL_G and recorded in ``ev`` (kind, arg, time from the call start).
+    """
+    n = q.shape[0]
+    t = 0.0
+    q0 = np.empty(n)
+    v0 = np.empty(n)
+    k1q = np.empty(n)
+    k1v = np.empty(n)
+    p1 = np.zeros(5)
+    kq = np.empty((4, n))
+    kv = np.empty((4, n))
+    q1 = np.empty(n)
+    v1 = np.empty(n)
+    pw = np.zeros(5)
+    g0 = np.empty(N_EVCAND)
+    d0 = np.empty(N_EVCAND)
+    g1 = np.empty(N_EVCAND)
+    d1 = np.empty(N_EVCAND)
+    gp = np.empty(N_EVCAND)
+    gdp = np.empty(N_EVCAND)
+    ispos = np.empty(N_EVCAND, dtype=np.int64)
+    for _event in range(16):
+        remaining = dt - t
+        if remaining <= 1e-15:
+            break
+        # first stage and the force-decided transitions at the start state
+        for _it in range(12):
+            for i in range(n):
+                if (i == 0 and mode[M_Y1] == 0) or (i == 1 and mode[M_Q1] == 0):
+                    qd[i] = 0.0
+            if not stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
+                return R_SINGULAR, t
+            changed, code = _force_checks(geo, mode, fs, cw.forces, ev, evn, t, kt, q, ws, cw)
+            if code != R_DONE:
+                return code, t
+            if not changed:
+                break
+        for i in range(F_LEN):
+            forces_out[i] = cw.forces[i]
+        for i in range(n):
+            q0[i] = q[i]
+            v0[i] = qd[i]
+            k1q[i] = qd[i]
+            k1v[i] = cw.qdd[i]
+        _stage_powers(kt, qd, tau, cw.forces, p1)
+        _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos)
+        h = remaining
+        if not _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
+            return R_SINGULAR, t
+        finite = True
+        for i in range(n):
+            if not (math.isfinite(q1[i]) and math.isfinite(v1[i])):
+                finite = False
+        if not finite:
+            return R_NONFINITE, t
+        _event_values(kt, geo, q1, v1, mode, fs, ws, cw, g1, d1, ispos)
+        # earliest triggered event
+        best = -1
+        bfrac = 2.0
+        for c in range(N_EVCAND):
+            if not (g1[c] < 0.0 and math.isfinite(g1[c])):
+                continue
+            if ispos[c] == 1:
+                if c < 2 and g1[c] > -TOL_G and g0[c] <= 0.0:
+                    continue            # a point resting on the floor after lift-off
+                frac = 0.0 if g0[c] <= 0.0 else _hermite_root(g0[c], d0[c], g1[c], d1[c], h)
+            else:
+                frac = g0[c] / (g0[c] - g1[c]) if g0[c] > 0.0 else 1.0
+            if frac < bfrac:
+                bfrac = frac
+                best = c
+        if best < 0:
+            # "airborne" (the support-exchange rule) means clear of the floor, not a
+            # momentary release: both free sole points above the clearance
+            if mode[M_CT] == 0 and mode[M_CH] == 0 and min(g1[0], g1[1]) > geo.clearance:
+                mode[M_AIRBORNE] = 1
+            for i in range(n):
+                q[i] = q1[i]
+                qd[i] = v1[i]
+            for c in range(5):
+                books[c] += pw[c]
+            t += h
+            continue
+        # locate the event: refine the fraction by re-integrating from the step start
+        he = bfrac * h
+        lo, hi = 0.0, h
+        for _r in range(8):
+            if he <= 0.0:
+                for i in range(n):
+                    q1[i] = q0[i]
+                    v1[i] = v0[i]
+                for c in range(5):
+                    pw[c] = 0.0
+                break
+            if not _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, he, ws, cw, free_buf, kq, kv,
+                             q1, v1, pw):
+                return R_SINGULAR, t
+            _event_values(kt, geo, q1, v1, mode, fs, ws, cw, gp, gdp, ispos)
+            ge = gp[best]
+            if abs(ge) < TOL_G or ispos[best] == 0:
+                break
+            if ge > 0.0:
+                lo = he
+            else:
+                hi = he
+            # Newton on the position event, kept inside the bracket
+            nxt = he - ge / gdp[best] if gdp[best] != 0.0 else 0.5 * (lo + hi)
+            if not (lo < nxt < hi):
+                nxt = 0.5 * (lo + hi)
+            he = nxt
+        for i in range(n):
+            q[i] = q1[i]
+            qd[i] = v1[i]
+        for c in range(5):
+            books[c] += pw[c]
+        t += max(he, 0.0)
+        # apply the transition
+        ct0, ch0 = mode[M_CT], mode[M_CH]
+        if best < 2:
+            stick_try = 0 if (_free_contact(mode) and mode[M_FT] == SLIP) else 1
+            res = impact(kt, geo, q, qd, mode, fs, best, -1, -1, stick_try, ws, cw, free_buf, books)
+            if res < 0:
+                return R_SINGULAR, t
+            _record(ev, evn, EV_TOUCHDOWN, best, t)
+            if res == STICK and _free_contact(mode) and (mode[M_AIRBORNE] == 1 or not geo.need_airborne):
+                return R_EXCHANGE, t
+        elif best == 2:
+            if impact(kt, geo, q, qd, mode, fs, -1, 1, -1, 0, ws, cw, free_buf, books) < 0:
+                return R_SINGULAR, t
+            mode[M_Q1] = 0
+            qd[1] = 0.0
+            _record(ev, evn, EV_SUP_FLAT, 0, t)
+        elif best == 3:
+            if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf, books) < 0:
+                return R_SINGULAR, t
+            mode[M_Y1] = 0
+            qd[0] = 0.0
+            _record(ev, evn, EV_SUP_STICK, 0, t)
+        elif best == 4:
+            res = impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 2, ws, cw, free_buf, books)
+            if res < 0:
+                return R_SINGULAR, t
+            if res == STICK and _free_contact(mode):
+                _record(ev, evn, EV_FREE_STICK, mode[M_AP], t)
+                if mode[M_AIRBORNE] == 1 or not geo.need_airborne:
+                    return R_EXCHANGE, t
+        else:
+            k = best - 5
+            if impact(kt, geo, q, qd, mode, fs, -1, -1, k, 0, ws, cw, free_buf, books) < 0:
+                return R_SINGULAR, t
+            _record(ev, evn, EV_STOP_HIT, k, t)
+        _note_releases(ct0, ch0, mode, ev, evn, t)
+    if dt - t > 1e-15:
+        return R_EVENTS, t
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, cw.WR, cw.Wp)
+    return _fall_check(kt, geo, cw, fs[FS_ROOTZ]), t

@@ -1,0 +1,429 @@
+"""The hybrid plant: the humanoid with contact, advanced one sampling period at a time.
+
+Pipeline of one :meth:`Plant.step` (each stage in :mod:`biped_sim.contact`, compiled):
+
+1. kinematics (joint transforms, world frames of the contact points),
+2. contact detection and mode selection decided from forces (lift-off, tiptoe,
+   stick/slip, stop release) at the start state,
+3. forces: Eq. 15 with the contact and stop constraints, solved at every RK4 stage,
+4. integration (RK4) with event location inside the step (touchdown, heel strike,
+   slip reversal, stop hit) and perfectly plastic impacts at the events,
+5. support exchange (re-rooting, :mod:`biped_sim.reroot`) when the contacting foot
+   sticks, and fall detection.
+
+Time is integer nanoseconds of simulated time.  The plant never hides a fall: once
+``fallen`` is set, further steps raise :class:`~biped_sim.errors.PlantFallen`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import contact as C
+from . import kernel as K
+from .energy import link_energies
+from .errors import BipedSimError, ConfigError, StateError
+from .kinematics import forward_kinematics, point_position
+from .model import Model
+from .reroot import reroot
+from .tree import KinematicTree, Root, other
+
+
+class PlantFallen(BipedSimError):
+    """A step was requested after the run ended (fall, flight or a non-finite state)."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """A hybrid event at simulated time ``t_ns``: kind (see contact.EVENT_NAMES plus
+    'exchange', 'repivot', 'fall'), the foot side it concerns and a detail string."""
+    t_ns: int
+    kind: str
+    side: str
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class GaitMode:
+    """Contact state of both feet.  support_contact: flat | toe | heel; support_slip:
+    stick | slip; free_contact: air | toe | heel | flat; free_slip: stick | slip | none."""
+    support_side: str
+    support_contact: str
+    support_slip: str
+    free_contact: str
+    free_slip: str
+
+    @property
+    def name(self) -> str:
+        free = self.free_contact if self.free_contact == "air" else f"{self.free_contact}-{self.free_slip}"
+        return f"{self.support_contact}-{self.support_slip}/{free}"
+
+
+@dataclass(frozen=True)
+class FallInfo:
+    t_ns: int
+    reason: str
+
+
+@dataclass
+class EnergyBooks:
+    """Energy integrated over the run [J] (Eq. 25 and the losses of the model card)."""
+    input: float = 0.0            # E_input, sum of tau_i q_dot_i dt
+    viscous: float = 0.0          # joint viscous friction (D of Eq. 15)
+    friction: float = 0.0         # Coulomb sliding friction at the floor
+    impact: float = 0.0           # plastic impacts at the floor
+    stop_impact: float = 0.0      # plastic impacts at joint range stops
+    constraint_work: float = 0.0  # work of contact constraint forces (Baumgarte drift; ~0)
+    stop_work: float = 0.0        # work of stop constraint forces (~0)
+
+    def losses(self) -> float:
+        return (self.viscous + self.friction + self.impact + self.stop_impact
+                - self.constraint_work - self.stop_work)
+
+
+@dataclass(frozen=True)
+class StopSpec:
+    joint: str      # anatomical joint name
+    limit: float    # anatomical limit [rad]
+    upper: bool     # True: angle <= limit
+
+
+def stop_specs(cfg) -> list[StopSpec]:
+    out = []
+    ks = cfg.choice("knee_stop")
+    if ks is not None:
+        out += [StopSpec("left_knee", float(ks), True), StopSpec("right_knee", float(ks), True)]
+    ar = cfg.choice("ankle_range")
+    if ar is not None:
+        for side in ("left", "right"):
+            out += [StopSpec(f"{side}_ankle", float(ar[0]), False), StopSpec(f"{side}_ankle", float(ar[1]), True)]
+    wr = cfg.choice("waist_range")
+    if wr is not None:
+        out += [StopSpec("waist", float(wr[0]), False), StopSpec("waist", float(wr[1]), True)]
+    if len(out) > C.MAX_STOPS:
+        raise ConfigError("open_choices", f"at most {C.MAX_STOPS} joint stops, got {len(out)}", len(out))
+    return out
+
+
+def make_geo(model: Model, tree: KinematicTree, stops: list[StopSpec]):
+    """Compiled-kernel geometry of the contacts, stops and fall checks for one tree."""
+    cfg = model.config
+    s, f = tree.root.side, other(tree.root.side)
+    pts_free = np.array([tree.point(f"{f}_toe")[1], tree.point(f"{f}_heel")[1]])
+    pts_sup = np.array([tree.point(f"{s}_toe")[1], tree.point(f"{s}_heel")[1]])
+    idx, lim, sgn = [], [], []
+    for st in stops:
+        i = tree.joint_names.index(st.joint)
+        sign = tree.sign[i]
+        # tree angle = sign * anatomical; an anatomical upper bound becomes a lower one when sign = -1
+        upper = st.upper if sign > 0 else not st.upper
+        idx.append(i)
+        lim.append(sign * st.limit)
+        sgn.append(-1.0 if upper else 1.0)
+    pad = C.MAX_STOPS - len(idx)
+    check_body = list(range(2, tree.n))
+    check_off = [np.zeros(3)] * len(check_body)
+    hand_len = cfg.links["hand"].length
+    for hb in (13, 16):
+        check_body.append(hb)
+        check_off.append(tree.com[hb] * 2.0)  # fingertip: the COM is at half the hand
+    head_b, head_off = tree.point("head_top")
+    check_body.append(head_b)
+    check_off.append(np.array(head_off))
+    del hand_len
+    return C.Geo(
+        foot_body=np.int64(7), sup_body=np.int64(1), pts_free=np.ascontiguousarray(pts_free),
+        pts_sup=np.ascontiguousarray(pts_sup), foot_len=float(cfg.choice("foot_length")),
+        pivot_is_toe=tree.root.pivot == "toe", mu_s=float(cfg.mu_static), mu_k=float(cfg.mu_kinetic),
+        alpha=float(cfg.stabilization_rate), n_stops=np.int64(len(idx)),
+        stop_idx=np.array(idx + [0] * pad, dtype=np.int64), stop_lim=np.array(lim + [0.0] * pad),
+        stop_sign=np.array(sgn + [1.0] * pad),
+        check_body=np.array(check_body, dtype=np.int64), check_off=np.ascontiguousarray(np.array(check_off)),
+        head_body=np.int64(head_b), head_off=np.array(head_off, dtype=float),
+        fall_head_z=float(cfg.fall_head_height),
+        need_airborne=bool(cfg.choice("exchange_requires_airborne")),
+        clearance=float(cfg.airborne_clearance),
+    )
+
+
+def initial_state(model: Model) -> tuple[Root, np.ndarray, np.ndarray, np.ndarray]:
+    """(root, q, qd, W_p_root) of the configured start: support foot flat and sticking,
+    the free leg at the configured anatomical angles, zero velocity."""
+    cfg = model.config
+    root = Root(side=cfg.support_side, pivot="toe")
+    t = model.tree(root)
+    s, f = root.side, other(root.side)
+    anat = {f"{f}_hip": cfg.choice("initial_free_hip"), f"{f}_knee": cfg.choice("initial_free_knee"),
+            f"{f}_ankle": cfg.choice("initial_free_ankle"), f"{s}_ankle": cfg.choice("initial_lean")}
+    q = np.zeros(t.n)
+    for i in range(2, t.n):
+        q[i] = t.sign[i] * float(anat.get(t.joint_names[i], 0.0))
+    W_p_root = np.array(t.W_p_root0, dtype=float)
+    fr = forward_kinematics(t, q=q, W_p_root=W_p_root)
+    for pt in ("toe", "heel"):
+        z = point_position(t, q=q, point=f"{f}_{pt}", frames=fr)[2]
+        if z <= 0.0:
+            raise ConfigError("open_choices.initial_free_hip",
+                              f"the initial free {pt} is {z:.4g} m, not above the floor; lift the free leg", z)
+    return root, q, np.zeros(t.n), W_p_root
+
+
+class Plant:
+    """The hybrid humanoid.  ``step(tau=...)`` advances one sampling period.
+
+    Public state: ``t_ns``, ``root`` (support side and pivot), ``q``, ``qd`` (tree order,
+    n = 18), ``W_p_root``, ``events``, ``books``, ``fallen``, ``steps`` (support exchanges).
+    """
+
+    def __init__(self, model: Model, *, state=None):
+        self.model = model
+        cfg = model.config
+        self.dt_ns = cfg.sampling_time_ns
+        self.stops = stop_specs(cfg)
+        root, q, qd, W_p_root = state if state is not None else initial_state(model)
+        self.t_ns = 0
+        self.events: list[Event] = []
+        self.books = EnergyBooks()
+        self._books = np.zeros(C.B_LEN)
+        self.fallen: FallInfo | None = None
+        self.steps = 0
+        self.exchange_times_ns: list[int] = []
+        self.support_positions: list[float] = []
+        self.min_step_ns = int(round(float(cfg.choice("min_step_time")) * 1e9))
+        self._mode = np.zeros(C.MODE_LEN, dtype=np.int64)
+        self._fs = np.zeros(C.FS_LEN)
+        self._ev = np.zeros((C.EVBUF, 3))
+        self._evn = np.zeros(1, dtype=np.int64)
+        self._forces = np.zeros(C.F_LEN)
+        self._free_buf = np.zeros(18, dtype=np.int64)
+        self._pending_exchange = False
+        self._set_root(root, q, qd, W_p_root)
+        self._mode[C.M_AIRBORNE] = 1
+        self.support_positions.append(self._support_y())
+        self.E_Q0 = self.mechanical_energy()
+        self._last_finite = (self.q.copy(), self.qd.copy())
+
+    # ------------------------------------------------------------------ tree management
+    def _set_root(self, root: Root, q, qd, W_p_root):
+        self.root = root
+        self.tree = self.model.tree(root)
+        self.kt = K.pack(self.tree)
+        self.ws = K.workspace(self.tree.n)
+        self.cw = C.cworkspace(self.tree.n)
+        self.geo = make_geo(self.model, self.tree, self.stops)
+        self.q = np.ascontiguousarray(q, dtype=float).copy()
+        self.qd = np.ascontiguousarray(qd, dtype=float).copy()
+        self.W_p_root = np.array(W_p_root, dtype=float)
+        self._fs[C.FS_ROOTZ] = self.W_p_root[2]
+        # active stops: by tree index, from the anatomical identity
+        self._stop_index = {(st.joint, st.upper): k for k, st in enumerate(self.stops)}
+
+    def _support_y(self) -> float:
+        return float(point_position(self.tree, q=self.q, point=f"{self.root.side}_ankle", W_p_root=self.W_p_root)[1])
+
+    # ------------------------------------------------------------------ state queries
+    @property
+    def t(self) -> float:
+        return self.t_ns * 1e-9
+
+    def gait_mode(self) -> GaitMode:
+        m = self._mode
+        if m[C.M_Q1] == 0:
+            sc = "flat"
+        else:
+            sc = self.root.pivot
+        ss = "slip" if m[C.M_Y1] == 1 else "stick"
+        ct, ch = m[C.M_CT] == 1, m[C.M_CH] == 1
+        fc = "flat" if ct and ch else "toe" if ct else "heel" if ch else "air"
+        fsl = "none" if fc == "air" else ("slip" if m[C.M_FT] == C.SLIP else "stick")
+        return GaitMode(self.root.side, sc, ss, fc, fsl)
+
+    def contact_forces(self) -> dict:
+        """Forces at the start of the last step [N]: support normal/tangential, its heel/toe
+        split, the free foot's toe/heel normal and tangential forces (ground on the robot)."""
+        F = self._forces
+        return {"support_normal": F[C.F_NSUP], "support_tangential": F[C.F_FSUP],
+                "support_heel_normal": F[C.F_NHEEL], "support_toe_normal": F[C.F_NTOE],
+                "free_toe_normal": F[C.F_LN], "free_heel_normal": F[C.F_LN + 1],
+                "free_toe_tangential": F[C.F_LT], "free_heel_tangential": F[C.F_LT + 1]}
+
+    def link_energies(self):
+        return link_energies(self.tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+
+    def mechanical_energy(self) -> float:
+        return self.link_energies().E_Q
+
+    def point(self, name: str) -> np.ndarray:
+        """World position (3,) [m] of a named point (head_top, left_toe, ...)."""
+        return point_position(self.tree, q=self.q, point=name, W_p_root=self.W_p_root)
+
+    def anatomical(self) -> tuple[tuple, np.ndarray, np.ndarray]:
+        """(joint names, angles [rad], rates [rad/s]) of the 16 anatomical joints, pelvis-outward."""
+        t = self.tree
+        names = tuple(t.joint_names[2:])
+        return names, t.sign[2:] * self.q[2:], t.sign[2:] * self.qd[2:]
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, *, tau) -> None:
+        """Advance one sampling period under the generalised torques ``tau`` (n,) in the
+        current tree's order (tau[0] = tau[1] = 0: the slip and pivot joints are passive)."""
+        if self.fallen is not None:
+            raise PlantFallen(f"the run ended at t = {self.fallen.t_ns * 1e-9:.4f} s: {self.fallen.reason}")
+        tau = np.ascontiguousarray(tau, dtype=float)
+        if tau.shape != (self.tree.n,):
+            raise StateError(f"tau must have shape ({self.tree.n},), got {tau.shape}")
+        if tau[0] != 0.0 or tau[1] != 0.0:
+            raise StateError(f"tau[0] (slip) and tau[1] (pivot) must be 0, got {tau[0]!r}, {tau[1]!r}")
+        dt = self.dt_ns * 1e-9
+        remaining = dt
+        t0_ns = self.t_ns
+        elapsed = 0.0
+        for _ in range(32):
+            self._evn[0] = 0
+            code, used = C.advance(self.kt, self.geo, self.q, self.qd, tau, self._mode, self._fs, remaining,
+                                   self.ws, self.cw, self._free_buf, self._books, self._ev, self._evn,
+                                   self._forces)
+            self._collect_events(t0_ns, elapsed)
+            elapsed += used
+            remaining = dt - elapsed
+            t_now = t0_ns + int(round(elapsed * 1e9))
+            if code == C.R_DONE:
+                if self._pending_exchange and self._exchange_allowed(t_now):
+                    self._exchange(t_now, reason="stick")
+                break
+            if code == C.R_EXCHANGE:
+                if self._exchange_allowed(t_now):
+                    self._exchange(t_now, reason="stick")
+                else:
+                    self._pending_exchange = True
+            elif code == C.R_REPIVOT:
+                self._repivot(t_now)
+            elif code == C.R_SUP_LIFTOFF:
+                if self._mode[C.M_CT] or self._mode[C.M_CH]:
+                    self._exchange(t_now, reason="support lift-off")
+                else:
+                    self._fall(t_now, "flight: the support foot left the floor with no other contact")
+                    break
+            elif code in (C.R_FALL_LINK, C.R_FALL_HEAD):
+                self.t_ns = t0_ns + self.dt_ns
+                self._sync_books()
+                self._fall(self.t_ns, self._fall_reason(code))
+                return
+            elif code == C.R_NONFINITE:
+                self.q, self.qd = self._last_finite[0].copy(), self._last_finite[1].copy()
+                self._fall(t_now, "non-finite state (the last finite state is kept)")
+                break
+            elif code == C.R_SINGULAR:
+                self._fall(t_now, "singular contact system (the constraint rows lost rank)")
+                break
+            else:
+                self._fall(t_now, "too many events inside one step")
+                break
+            if remaining <= 1e-15:
+                break
+        self.t_ns = t0_ns + self.dt_ns
+        self._sync_books()
+        if not self._mode[C.M_CT] and not self._mode[C.M_CH]:
+            self._pending_exchange = False
+        self._last_finite = (self.q.copy(), self.qd.copy())
+
+    def _fall_reason(self, code) -> str:
+        if code == C.R_FALL_HEAD:
+            return (f"head top {self.point('head_top')[2]:.3f} m below the fall height "
+                    f"{self.model.config.fall_head_height} m")
+        fr = forward_kinematics(self.tree, q=self.q, W_p_root=self.W_p_root)
+        low = int(np.argmin(fr.W_p[2:, 2])) + 2
+        return f"link {self.tree.body_names[low]} touched the floor"
+
+    def _sync_books(self):
+        b = self._books
+        self.books = EnergyBooks(input=b[C.B_INPUT], viscous=b[C.B_VISC], friction=b[C.B_FRIC],
+                                 impact=b[C.B_IMPACT], stop_impact=b[C.B_STOPIMP],
+                                 constraint_work=b[C.B_CON], stop_work=b[C.B_STOP])
+
+    def _collect_events(self, t0_ns: int, elapsed: float):
+        f = other(self.root.side)
+        for i in range(int(self._evn[0])):
+            kind, arg, t = int(self._ev[i, 0]), int(self._ev[i, 1]), self._ev[i, 2]
+            name = C.EVENT_NAMES.get(kind, str(kind))
+            side = self.root.side if name.startswith("support") else f
+            detail = ""
+            if name in ("touchdown", "liftoff", "free_stick"):
+                detail = ("toe", "heel")[arg]
+            elif name.startswith("stop"):
+                st = self.stops[arg]
+                detail = f"{st.joint} {'<=' if st.upper else '>='} {st.limit}"
+                side = st.joint.split("_")[0] if "_" in st.joint else ""
+            elif name.endswith("slip"):
+                detail = f"sign {arg:+d}"
+            elif name == "support_point":
+                detail = self.root.pivot
+            self.events.append(Event(t0_ns + int(round((elapsed + t) * 1e9)), name, side, detail))
+
+    def _exchange_allowed(self, t_ns: int) -> bool:
+        last = self.exchange_times_ns[-1] if self.exchange_times_ns else 0
+        return t_ns - last >= self.min_step_ns
+
+    def _fall(self, t_ns: int, reason: str):
+        self.fallen = FallInfo(t_ns=t_ns, reason=reason)
+        self.events.append(Event(t_ns, "fall", self.root.side, reason))
+
+    def _exchange(self, t_ns: int, *, reason: str):
+        """The contacting foot becomes the support foot (re-rooting at it)."""
+        m = self._mode.copy()
+        ct, ch = m[C.M_CT] == 1, m[C.M_CH] == 1
+        new_side = other(self.root.side)
+        pivot = "heel" if (ch and not ct) else "toe"
+        old_flat = m[C.M_Q1] == 0
+        old_pivot = self.root.pivot
+        old_slip, old_ss = m[C.M_Y1], m[C.M_SS]
+        new_tree = self.model.tree(Root(new_side, pivot))
+        rr = reroot(self.tree, new_tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+        stops_active = {k: m[C.M_STOP + k] for k in range(len(self.stops))}
+        self._set_root(Root(new_side, pivot), rr.q, rr.qd, rr.W_p_root)
+        nm = np.zeros(C.MODE_LEN, dtype=np.int64)
+        nm[C.M_Q1] = 0 if (ct and ch) else 1
+        nm[C.M_Y1] = 1 if m[C.M_FT] == C.SLIP else 0
+        nm[C.M_SS] = m[C.M_FS] if m[C.M_FT] == C.SLIP else 0
+        if reason == "support lift-off":
+            # the old support just left the floor; like any free foot it must clear the
+            # floor before it can become the support again (the airborne rule)
+            nm[C.M_CT] = nm[C.M_CH] = 0
+            nm[C.M_AIRBORNE] = 0
+        else:
+            nm[C.M_CT] = 1 if (old_flat or old_pivot == "toe") else 0
+            nm[C.M_CH] = 1 if (old_flat or old_pivot == "heel") else 0
+            nm[C.M_FT] = C.SLIP if old_slip else C.STICK
+            nm[C.M_FS] = old_ss if old_slip else 0
+            nm[C.M_AP] = 0 if nm[C.M_CT] else 1
+            nm[C.M_AIRBORNE] = 0
+        for k, act in stops_active.items():
+            nm[C.M_STOP + k] = act
+        self._mode[:] = nm
+        if nm[C.M_FT] == C.STICK and (nm[C.M_CT] or nm[C.M_CH]):
+            pt = "toe" if nm[C.M_AP] == 0 else "heel"
+            # anchor in the new tree's ground frame
+            self._fs[C.FS_ANCHOR] = float(point_position(self.tree, q=self.q, point=f"{other(new_side)}_{pt}",
+                                                         W_p_root=np.zeros(3))[1])
+        self._pending_exchange = False
+        self.steps += 1
+        self.exchange_times_ns.append(t_ns)
+        self.support_positions.append(self._support_y())
+        self.events.append(Event(t_ns, "exchange", new_side, f"{reason}; pivot {pivot}; "
+                                 f"lost pivot vz {rr.lost_pivot_vz:.2e} m/s"))
+
+    def _repivot(self, t_ns: int):
+        """The flat support foot rocks onto its other sole point: same foot, other pivot, q1 free."""
+        m = self._mode.copy()
+        pivot = "heel" if self.root.pivot == "toe" else "toe"
+        new_tree = self.model.tree(Root(self.root.side, pivot))
+        rr = reroot(self.tree, new_tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+        anchor_world = self._fs[C.FS_ANCHOR] + self.W_p_root[1]
+        self._set_root(Root(self.root.side, pivot), rr.q, rr.qd, rr.W_p_root)
+        self._mode[:] = m
+        self._mode[C.M_Q1] = 1
+        self._fs[C.FS_ANCHOR] = anchor_world - self.W_p_root[1]
+        self.events.append(Event(t_ns, "repivot", self.root.side, pivot))
