@@ -101,7 +101,7 @@ def cmd_bench(args) -> int:
 def _import_extensions():
     """Modules that register further subcommands and benchmark groups."""
     import importlib
-    for mod in ("biped_sim.cli_walk", "biped_sim.cli_hybrid", "biped_sim.cli_nodes",
+    for mod in ("biped_control.cli", "biped_sim.cli_hybrid", "biped_sim.cli_nodes",
                 "biped_sim.cli_analysis", "biped_vision.cli_vision"):
         try:
             importlib.import_module(mod)

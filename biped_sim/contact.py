@@ -739,32 +739,170 @@ def _fall_check(kt, geo, cw, rootz):
 
 
 @nb.njit(**_JIT)
-def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, ws, cw):
-    """Force-decided transitions at the current state; returns (changed, python_code)."""
-    # free-foot contact points: a pulling normal force releases the point
+def _resting_and_pressing(kt, geo, q, qd, ws, cw, body, off, rootz):
+    """True if a sole point not in contact lies on the floor (z, z_dot ~ 0) while the
+    current accelerations (cw.qdd) would push it into the floor: the mode without
+    that contact is inconsistent and the contact must be active."""
+    zv = np.empty(3)
+    _point_zv(kt, cw, body, off, qd, rootz, zv)
+    if zv[0] > 1e-9 or zv[1] > 1e-9:
+        return False
+    n = q.shape[0]
+    row = np.empty(n)
+    point_jac_row(kt, cw.WR, cw.Wp, body, off, 2, row)
+    az = point_bias_acc(kt, ws, cw.WR, body, off, 2)
+    for j in range(n):
+        az += row[j] * cw.qdd[j]
+    return az < 0.0
+
+
+@nb.njit(**_JIT)
+def _point_acc(kt, geo, ws, cw, body, off, comp, qdd):
+    n = qdd.shape[0]
+    row = np.empty(n)
+    point_jac_row(kt, cw.WR, cw.Wp, body, off, comp, row)
+    a = point_bias_acc(kt, ws, cw.WR, body, off, comp)
+    for j in range(n):
+        a += row[j] * qdd[j]
+    return a
+
+
+@nb.njit(**_JIT)
+def _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
+    """Is the free foot's contact mode consistent with the last stage (forces in F,
+    accelerations in cw.qdd, frames current)?  Normal forces must push, a stick must
+    stay in the static cone, a slip that starts from rest must accelerate along its
+    sign, and a released point lying on the floor must not accelerate into it."""
+    rootz = fs[FS_ROOTZ]
+    zv = np.empty(3)
     nsum = 0.0
-    worst = -1
-    wval = -TOL_F
     for pt in range(2):
         if mode[M_CT + pt] == 1:
+            if F[F_LN + pt] < -TOL_F:
+                return False
             nsum += F[F_LN + pt]
-            if F[F_LN + pt] < wval:
-                wval = F[F_LN + pt]
-                worst = pt
-    if worst >= 0:
-        mode[M_CT + worst] = 0
-        _record(ev, evn, EV_LIFTOFF, worst, t)
-        if mode[M_CT] == 0 and mode[M_CH] == 0:
+        else:
+            _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
+            if zv[0] <= 1e-9 and zv[1] <= 1e-9:
+                if _point_acc(kt, geo, ws, cw, geo.foot_body, geo.pts_free[pt], 2, cw.qdd) < -1e-9:
+                    return False
+    if not _free_contact(mode):
+        return True
+    if mode[M_FT] == STICK:
+        lt = F[F_LT] + F[F_LT + 1]
+        return abs(lt) <= geo.mu_s * nsum + TOL_F
+    ap = mode[M_AP] if mode[M_CT + mode[M_AP]] == 1 else 1 - mode[M_AP]
+    _point_zv(kt, cw, geo.foot_body, geo.pts_free[ap], qd, rootz, zv)
+    if abs(zv[2]) > 1e-9:
+        return mode[M_FS] * zv[2] > 0.0
+    return mode[M_FS] * _point_acc(kt, geo, ws, cw, geo.foot_body, geo.pts_free[ap], 1, cw.qdd) >= -1e-9
+
+
+@nb.njit(**_JIT)
+def _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf, tau):
+    """Set the free foot's contact points and stick/slip state to the first consistent
+    candidate: the current points first, then with one point released, then with resting
+    points added, then none; for each, stick, then slip in either direction.  Falls back
+    to releasing every point if none is consistent (the next touchdown re-impacts)."""
+    rootz = fs[FS_ROOTZ]
+    zv = np.empty(3)
+    resting = np.zeros(2, dtype=np.int64)
+    for pt in range(2):
+        if mode[M_CT + pt] == 1:
+            resting[pt] = 1
+        else:
+            _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
+            resting[pt] = 1 if (zv[0] <= 1e-9 and zv[1] <= 1e-9) else 0
+    cur = mode[M_CT] + 2 * mode[M_CH]
+    # candidate point sets as bitmasks (toe = 1, heel = 2), current first
+    cands = np.empty(5, dtype=np.int64)
+    nc = 0
+    cands[nc] = cur
+    nc += 1
+    for c in (3, 1, 2):
+        if c != cur and (c & 1 == 0 or resting[0] == 1) and (c & 2 == 0 or resting[1] == 1):
+            cands[nc] = c
+            nc += 1
+    cands[nc] = 0
+    nc += 1
+    save = mode.copy()
+    anchor0 = fs[FS_ANCHOR]
+    Pw = np.empty(3)
+    for ci in range(nc):
+        c = cands[ci]
+        for tstate in range(3):        # 0 stick, 1 slip +1, 2 slip -1
+            if c == 0 and tstate > 0:
+                break
+            for i in range(mode.shape[0]):
+                mode[i] = save[i]
+            mode[M_CT] = 1 if c & 1 else 0
+            mode[M_CH] = 1 if c & 2 else 0
+            if c != 0:
+                if mode[M_CT + mode[M_AP]] == 0:
+                    mode[M_AP] = 0 if mode[M_CT] == 1 else 1
+                if tstate == 0:
+                    mode[M_FT] = STICK
+                    if save[M_FT] != STICK or save[M_AP] != mode[M_AP] or (save[M_CT] + save[M_CH]) == 0:
+                        _joint_transforms(kt, q, ws.R, ws.ph)
+                        world_frames(kt, ws, cw.WR, cw.Wp)
+                        point_world(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[mode[M_AP]], Pw)
+                        fs[FS_ANCHOR] = Pw[1]
+                else:
+                    mode[M_FT] = SLIP
+                    mode[M_FS] = 1 if tstate == 1 else -1
+            else:
+                mode[M_FT] = 0
+            if not stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
+                continue
+            world_frames(kt, ws, cw.WR, cw.Wp)
+            if _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, cw.forces):
+                return
+            fs[FS_ANCHOR] = anchor0
+    # nothing consistent: release the foot; a touchdown event will impact it again
+    for i in range(mode.shape[0]):
+        mode[i] = save[i]
+    mode[M_CT] = 0
+    mode[M_CH] = 0
+    mode[M_FT] = 0
+
+
+@nb.njit(**_JIT)
+def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau):
+    """Force-decided transitions at the current state; returns (changed, python_code).
+
+    Besides the force conditions, a released sole point lying on the floor whose
+    acceleration would take it below the floor is put back in contact (the
+    complementarity of contact force and separation acceleration), which keeps the
+    mode selection consistent when a transition changes the torques (and so avoids
+    lift-off/touch-down chatter within one step).
+    """
+    world_frames(kt, ws, cw.WR, cw.Wp)
+    rootz = fs[FS_ROOTZ]
+    if mode[M_Q1] == 1:
+        other = 1 if geo.pivot_is_toe else 0
+        if _resting_and_pressing(kt, geo, q, qd, ws, cw, geo.sup_body, geo.pts_sup[other], rootz):
+            mode[M_Q1] = 0
+            qd[1] = 0.0
+            _record(ev, evn, EV_SUP_FLAT, 1, t)
+            return True, R_DONE
+    # free foot: keep its contact mode only while it is consistent; otherwise pick
+    # the first consistent one of the candidates (complementarity by enumeration)
+    if not _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
+        old_ct, old_ch, old_ft = mode[M_CT], mode[M_CH], mode[M_FT]
+        _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf_tau[0], free_buf_tau[1])
+        for pt in range(2):
+            before = old_ct if pt == 0 else old_ch
+            after = mode[M_CT + pt]
+            if before == 0 and after == 1:
+                _record(ev, evn, EV_TOUCHDOWN, pt, t)
+            elif before == 1 and after == 0:
+                _record(ev, evn, EV_LIFTOFF, pt, t)
+        if _free_contact(mode) and mode[M_FT] != old_ft and old_ft != 0:
+            _record(ev, evn, EV_FREE_SLIP if mode[M_FT] == SLIP else EV_FREE_STICK, mode[M_FS], t)
+        if not _free_contact(mode):
             mode[M_FT] = 0
-        elif mode[M_AP] == worst:
-            mode[M_AP] = 1 - worst
-            if mode[M_FT] == STICK:
-                _joint_transforms(kt, q, ws.R, ws.ph)
-                world_frames(kt, ws, cw.WR, cw.Wp)
-                Pw = np.empty(3)
-                point_world(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[mode[M_AP]], Pw)
-                fs[FS_ANCHOR] = Pw[1]
         return True, R_DONE
+    nsum = F[F_LN] + F[F_LN + 1]
     # support foot
     if F[F_NSUP] < -TOL_F:
         return False, R_SUP_LIFTOFF
@@ -782,13 +920,6 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, ws, cw):
         mode[M_SS] = -1 if F[F_FSUP] > 0 else 1
         _record(ev, evn, EV_SUP_SLIP, mode[M_SS], t)
         return True, R_DONE
-    if _free_contact(mode) and mode[M_FT] == STICK:
-        lt = F[F_LT] + F[F_LT + 1]
-        if abs(lt) > geo.mu_s * nsum + TOL_F:
-            mode[M_FT] = SLIP
-            mode[M_FS] = -1 if lt > 0 else 1
-            _record(ev, evn, EV_FREE_SLIP, mode[M_FS], t)
-            return True, R_DONE
     for k in range(geo.n_stops):
         if mode[M_STOP + k] == 1 and geo.stop_sign[k] * F[F_STOP + k] < -TOL_F:
             mode[M_STOP + k] = 0
@@ -895,7 +1026,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                     qd[i] = 0.0
             if not stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
                 return R_SINGULAR, t
-            changed, code = _force_checks(geo, mode, fs, cw.forces, ev, evn, t, kt, q, ws, cw)
+            changed, code = _force_checks(geo, mode, fs, cw.forces, ev, evn, t, kt, q, qd, ws, cw, (free_buf, tau))
             if code != R_DONE:
                 return code, t
             if not changed:

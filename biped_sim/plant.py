@@ -200,6 +200,7 @@ class Plant:
         self._forces = np.zeros(C.F_LEN)
         self._free_buf = np.zeros(18, dtype=np.int64)
         self._pending_exchange = False
+        self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
         self._set_root(root, q, qd, W_p_root)
         self._mode[C.M_AIRBORNE] = 1
         self.support_positions.append(self._support_y())
@@ -270,6 +271,15 @@ class Plant:
     def step(self, *, tau) -> None:
         """Advance one sampling period under the generalised torques ``tau`` (n,) in the
         current tree's order (tau[0] = tau[1] = 0: the slip and pivot joints are passive)."""
+        tau = self._check_tau(tau)
+        self._evn[0] = 0
+        code, used = C.advance(self.kt, self.geo, self.q, self.qd, tau, self._mode, self._fs,
+                               self.dt_ns * 1e-9, self.ws, self.cw, self._free_buf, self._books, self._ev,
+                               self._evn, self._forces)
+        self._collect_events(self.t_ns, 0.0)
+        self.finish_step(code=code, used=used, tau=tau)
+
+    def _check_tau(self, tau) -> np.ndarray:
         if self.fallen is not None:
             raise PlantFallen(f"the run ended at t = {self.fallen.t_ns * 1e-9:.4f} s: {self.fallen.reason}")
         tau = np.ascontiguousarray(tau, dtype=float)
@@ -277,19 +287,18 @@ class Plant:
             raise StateError(f"tau must have shape ({self.tree.n},), got {tau.shape}")
         if tau[0] != 0.0 or tau[1] != 0.0:
             raise StateError(f"tau[0] (slip) and tau[1] (pivot) must be 0, got {tau[0]!r}, {tau[1]!r}")
+        return tau
+
+    def finish_step(self, *, code: int, used: float, tau: np.ndarray) -> None:
+        """Act on what the kernel's advance() returned after ``used`` seconds of the current
+        step (exchange, repivot, lift-off, fall) and integrate the rest of the step.
+        The compiled closed loop (biped_control.loop) calls this when it hands a step back."""
         dt = self.dt_ns * 1e-9
-        remaining = dt
         t0_ns = self.t_ns
-        elapsed = 0.0
+        elapsed = used
         for _ in range(32):
-            self._evn[0] = 0
-            code, used = C.advance(self.kt, self.geo, self.q, self.qd, tau, self._mode, self._fs, remaining,
-                                   self.ws, self.cw, self._free_buf, self._books, self._ev, self._evn,
-                                   self._forces)
-            self._collect_events(t0_ns, elapsed)
-            elapsed += used
-            remaining = dt - elapsed
             t_now = t0_ns + int(round(elapsed * 1e9))
+            remaining = dt - elapsed
             if code == C.R_DONE:
                 if self._pending_exchange and self._exchange_allowed(t_now):
                     self._exchange(t_now, reason="stick")
@@ -324,6 +333,12 @@ class Plant:
                 break
             if remaining <= 1e-15:
                 break
+            self._evn[0] = 0
+            code, used = C.advance(self.kt, self.geo, self.q, self.qd, tau, self._mode, self._fs, remaining,
+                                   self.ws, self.cw, self._free_buf, self._books, self._ev, self._evn,
+                                   self._forces)
+            self._collect_events(t0_ns, elapsed)
+            elapsed += used
         self.t_ns = t0_ns + self.dt_ns
         self._sync_books()
         if not self._mode[C.M_CT] and not self._mode[C.M_CH]:
@@ -373,6 +388,8 @@ class Plant:
 
     def _exchange(self, t_ns: int, *, reason: str):
         """The contacting foot becomes the support foot (re-rooting at it)."""
+        if self.on_exchange is not None:
+            self.on_exchange(self, t_ns)
         m = self._mode.copy()
         ct, ch = m[C.M_CT] == 1, m[C.M_CH] == 1
         new_side = other(self.root.side)

@@ -1,0 +1,176 @@
+"""``biped walk``, ``biped sweep`` and ``biped run`` (registered into biped_sim.cli)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from biped_sim.cli import command
+from biped_sim.config import load_model
+
+from .walk import WalkSpec, _StopFlag, one_line, progress_printer, run_walk, write_outputs
+
+TABLE_COLUMNS = (("case", "case"), ("kpz", "Kp_z"), ("d", "D"), ("steps", "steps"),
+                 ("step_length_m", "step length [m]"), ("velocity_mps", "velocity [m/s]"),
+                 ("average_power_abs_w", "average power |.| [W]"), ("average_power_signed_w", "average power [W]"),
+                 ("input_energy_j", "input energy [J]"), ("mechanical_energy_j", "mechanical energy [J]"),
+                 ("energy_utilization", "energy utilization"), ("fell", "fell"), ("fall_time_s", "fall time [s]"))
+
+
+class UsageError(Exception):
+    pass
+
+
+def _writable_dir(path: str) -> Path:
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"--out {path!r} cannot be written: {exc.strerror or exc}") from None
+    return p
+
+
+def _spec(args, cfg) -> WalkSpec:
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be positive, got {args.duration!r}")
+    explicit = args.kpz is not None or args.d is not None
+    if explicit and args.case is not None:
+        raise UsageError("give either --case or --kpz/--d, not both")
+    if explicit and (args.kpz is None or args.d is None):
+        raise UsageError("--kpz and --d go together")
+    if explicit and (args.kpz < 0 or args.d < 0):
+        raise UsageError(f"gains must not be negative, got --kpz {args.kpz!r} --d {args.d!r}")
+    case = None if explicit else (args.case if args.case is not None else 4)
+    if case is not None and case not in cfg.cases:
+        raise UsageError(f"unknown case {case!r}; the paper has cases {sorted(cfg.cases)}")
+    return WalkSpec(case=case, kpz=args.kpz, d=args.d, duration_s=args.duration or 30.0,
+                    config=getattr(args, "config", None))
+
+
+def _walk_args(p):
+    p.add_argument("--case", type=int, help="paper case 1-5 (default 4)")
+    p.add_argument("--kpz", type=float, help="Visual Lifting gain Kp_z [N/m] (with --d)")
+    p.add_argument("--d", type=float, help="feedforward gain D (with --kpz)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default 30)")
+    p.add_argument("--out", default="runs/walk", help="output directory (default runs/walk)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+
+def _fail(msg: str) -> int:
+    print(f"biped: error: {msg}", file=sys.stderr)
+    return 2
+
+
+@command("walk", "run a closed-loop walk (Visual Lifting + feedforward) and write its report", _walk_args)
+def cmd_walk(args) -> int:
+    cfg = load_model(getattr(args, "config", None))
+    try:
+        spec = _spec(args, cfg)
+        out = _writable_dir(args.out)
+    except UsageError as exc:
+        return _fail(str(exc))
+    print(f"walking: case {spec.case if spec.case is not None else '-'}, {spec.duration_s:g} s -> {out}",
+          file=sys.stderr)
+    with _StopFlag() as flag:
+        summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
+                                stop_requested=lambda: flag.stop)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    files = write_outputs(out, summary, res, plots_on=not args.no_plots)
+    print(one_line(summary))
+    print(f"wrote {', '.join(files)} in {out}", file=sys.stderr)
+    return 0
+
+
+def _sweep_args(p):
+    p.add_argument("--cases", default="1,2,3,4,5", help="comma-separated cases (default 1,2,3,4,5)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    p.add_argument("--duration", type=float, help="simulated seconds per case (default 30)")
+    p.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
+    p.add_argument("--no-plots", action="store_true", help="skip per-case plots")
+
+
+def _sweep_one(job):
+    case, duration, config, out, plots_on = job
+    spec = WalkSpec(case=case, duration_s=duration, config=config)
+    summary, res = run_walk(spec)
+    write_outputs(Path(out) / f"case{case}", summary, res, plots_on=plots_on)
+    return summary
+
+
+def sweep(cases, *, jobs: int, duration_s: float, config, out: Path, plots_on: bool = True) -> list[dict]:
+    work = [(c, duration_s, config, str(out), plots_on) for c in cases]
+    if jobs <= 1:
+        return [_sweep_one(w) for w in work]
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        return list(ex.map(_sweep_one, work))
+
+
+def write_table(out: Path, rows: list[dict]) -> None:
+    with open(out / "table.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([k for k, _ in TABLE_COLUMNS])
+        for r in rows:
+            w.writerow([r.get(k) for k, _ in TABLE_COLUMNS])
+
+    def fmt(v):
+        if isinstance(v, bool) or v is None:
+            return "-" if v is None else ("yes" if v else "no")
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+    lines = ["| " + " | ".join(h for _, h in TABLE_COLUMNS) + " |",
+             "|" + "---|" * len(TABLE_COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt(r.get(k)) for k, _ in TABLE_COLUMNS) + " |")
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+
+
+@command("sweep", "run several paper cases in parallel and write the Table II style table", _sweep_args)
+def cmd_sweep(args) -> int:
+    cfg = load_model(getattr(args, "config", None))
+    try:
+        cases = [int(c) for c in args.cases.split(",") if c.strip()]
+    except ValueError:
+        return _fail(f"--cases must be comma-separated integers, got {args.cases!r}")
+    bad = [c for c in cases if c not in cfg.cases]
+    if bad or not cases:
+        return _fail(f"unknown case(s) {bad}; the paper has cases {sorted(cfg.cases)}")
+    if args.jobs < 1:
+        return _fail(f"--jobs must be at least 1, got {args.jobs}")
+    if args.duration is not None and not args.duration > 0:
+        return _fail(f"--duration must be positive, got {args.duration!r}")
+    try:
+        out = _writable_dir(args.out)
+    except UsageError as exc:
+        return _fail(str(exc))
+    t0 = time.perf_counter()
+    rows = sweep(cases, jobs=args.jobs, duration_s=args.duration or 30.0, config=getattr(args, "config", None),
+                 out=out, plots_on=not args.no_plots)
+    wall = time.perf_counter() - t0
+    write_table(out, rows)
+    for r in rows:
+        print(one_line(r))
+    print(f"sweep of {len(rows)} cases in {wall:.1f} s wall; wrote {out / 'table.md'} and table.csv",
+          file=sys.stderr)
+    (out / "sweep.json").write_text(json.dumps({"wall_s": wall, "cases": cases}, indent=2) + "\n")
+    return 0
+
+
+def _run_args(p):
+    p.add_argument("--out", default="runs/main", help="output directory (default runs/main)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default 30)")
+
+
+@command("run", "the main job: the paper's case 4 walk for 30 s with its full report", _run_args)
+def cmd_run(args) -> int:
+    args.case, args.kpz, args.d, args.no_plots = 4, None, None, False
+    return cmd_walk(args)

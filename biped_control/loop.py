@@ -1,0 +1,236 @@
+"""The closed loop: plant + combined controller, the controller acting every sampling period.
+
+:class:`ClosedLoop` runs the compiled inner loop (:func:`run_chunk`: controller torque,
+hybrid step, log) for thousands of steps per call and hands a step back to Python
+only when the plant must act (support exchange, repivot, fall), which
+:meth:`biped_sim.plant.Plant.finish_step` does exactly as for a single
+``Plant.step``.  The head pose is the true one (ideal vision, the paper's assumption).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from biped_sim import contact as C
+from biped_sim.kernel import _JIT
+from biped_sim.model import Model
+from biped_sim.plant import Event, Plant
+from biped_sim.tree import other
+
+from .compiled import combined_torque_k, pack_params, reference_k, tree_points
+from .params import ControlParams
+
+# log columns (one row per sampling period, at the start of the period)
+(L_T, L_Q8, L_QD8, L_HEADZ, L_WAISTZ, L_PIN, L_PABS, L_PPOS, L_MODE, L_SIDE, L_PELVY, L_HEADY) = range(12)
+L_LEN = 12
+LOG_NAMES = ("t", "q8", "q8_dot", "head_z", "waist_z", "power", "power_abs", "power_pos", "mode", "support_right",
+             "pelvis_y", "head_y")
+SUPPORT_CONTACT = ("flat", "toe", "heel")
+FREE_CONTACT = ("air", "toe", "heel", "flat")
+
+
+@nb.njit(**_JIT)
+def mode_code(mode, pivot_is_toe):
+    sc = 0 if mode[C.M_Q1] == 0 else (1 if pivot_is_toe else 2)
+    ss = mode[C.M_Y1]
+    ct, ch = mode[C.M_CT], mode[C.M_CH]
+    fc = 3 if (ct == 1 and ch == 1) else (1 if ct == 1 else (2 if ch == 1 else 0))
+    fsl = 1 if (fc > 0 and mode[C.M_FT] == C.SLIP) else 0
+    return sc + 3 * ss + 6 * fc + 24 * fsl
+
+
+def mode_name(code: int) -> str:
+    code = int(code)
+    sc, ss, fc, fsl = code % 3, (code // 3) % 2, (code // 6) % 4, code // 24
+    sup = f"{SUPPORT_CONTACT[sc]}-{'slip' if ss else 'stick'}"
+    free = "air" if fc == 0 else f"{FREE_CONTACT[fc]}-{'slip' if fsl else 'stick'}"
+    return f"{sup}/{free}"
+
+
+@nb.njit(**_JIT)
+def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_off, ref_off, support_right,
+              t0_ns, dt_ns, n_steps, ws, cw, fb, books, ev, evn, forces, ev_all, ev_all_n, log, log_n, tau,
+              WR, Wp, row):
+    """Up to ``n_steps`` closed-loop steps from ``t0_ns``.  ``ctl`` = [t2 [s], W_start (3)].
+
+    Returns (code, k, used): k complete steps done; if code != R_DONE, step k was
+    stopped by the plant after ``used`` seconds and must be finished by the caller with
+    the torque left in ``tau``.
+    """
+    n = q.shape[0]
+    dt = dt_ns * 1e-9
+    W_start = ctl[1:4]
+    for k in range(n_steps):
+        t_ns = t0_ns + k * dt_ns
+        t = t_ns * 1e-9
+        free_floating = mode[C.M_CT] == 0 and mode[C.M_CH] == 0
+        combined_torque_k(kt, q, W_p_root, t, ctl[0], W_start, support_right, free_floating, p, iv, head_body,
+                          head_off, ref_off, ws, WR, Wp, row, tau)
+        # log the state at the start of the period (frames are current from the controller)
+        log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n)
+        evn[0] = 0
+        code, used = C.advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, fb, books, ev, evn, forces)
+        for e in range(evn[0]):
+            m = ev_all_n[0]
+            if m < ev_all.shape[0]:
+                ev_all[m, 0] = t_ns + round(ev[e, 2] * 1e9)
+                ev_all[m, 1] = ev[e, 0]
+                ev_all[m, 2] = ev[e, 1]
+                ev_all_n[0] = m + 1
+        if code != C.R_DONE:
+            return code, k, used
+        if ev_all_n[0] > ev_all.shape[0] - C.EVBUF:
+            return C.R_DONE, k + 1, 0.0
+    return C.R_DONE, n_steps, 0.0
+
+
+@nb.njit(**_JIT)
+def _pt(WR, Wp, b, off, out):
+    C.point_world(WR, Wp, b, off, out)
+
+
+@nb.njit(**_JIT)
+def log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n):
+    """Append one log row (LOG_NAMES) for the state at the start of a period under ``tau``.
+    WR, Wp must hold the world frames of ``q`` (as after the controller)."""
+    n = q.shape[0]
+    i = log_n[0]
+    if i >= log.shape[0]:
+        return
+    P = np.empty(3)
+    pin = 0.0
+    pabs = 0.0
+    ppos = 0.0
+    for j in range(n):
+        pw = tau[j] * qd[j]
+        pin += pw
+        pabs += abs(pw)
+        if pw > 0.0:
+            ppos += pw
+    log[i, L_T] = t_ns
+    log[i, L_Q8] = q[8]
+    log[i, L_QD8] = qd[8]
+    _pt(WR, Wp, head_body, head_off, P)
+    log[i, L_HEADZ] = P[2] + W_p_root[2]
+    log[i, L_HEADY] = P[1] + W_p_root[1]
+    # waist height: the pelvis centre of mass (body 4)
+    _pt(WR, Wp, 4, kt.com[4], P)
+    log[i, L_WAISTZ] = P[2] + W_p_root[2]
+    log[i, L_PELVY] = P[1] + W_p_root[1]
+    log[i, L_PIN] = pin
+    log[i, L_PABS] = pabs
+    log[i, L_PPOS] = ppos
+    log[i, L_MODE] = mode_code(mode, geo.pivot_is_toe)
+    log[i, L_SIDE] = 1.0 if support_right else 0.0
+    log_n[0] = i + 1
+
+
+@dataclass
+class LoopResult:
+    """What a closed-loop run leaves: the plant (final state, events, books), the log
+    (rows of LOG_NAMES), whether it was interrupted."""
+    plant: Plant
+    log: np.ndarray
+    interrupted: bool = False
+
+
+class ClosedLoop:
+    """Plant + combined controller for one case or explicit gains."""
+
+    CHUNK = 5000
+
+    def __init__(self, model: Model, params: ControlParams, *, duration_ns: int, log_capacity: int | None = None):
+        self.model = model
+        self.params = params
+        self.plant = Plant(model)
+        self.plant.on_exchange = self._on_exchange
+        self.duration_ns = int(duration_ns)
+        dt = self.plant.dt_ns
+        cap = log_capacity if log_capacity is not None else self.duration_ns // dt + 2
+        self.log = np.zeros((cap, L_LEN))
+        self._log_n = np.zeros(1, dtype=np.int64)
+        self.p, self.iv = pack_params(params)
+        self.ctl = np.zeros(4)
+        self._ev_all = np.zeros((4096, 3), dtype=np.int64)
+        self._ev_all_n = np.zeros(1, dtype=np.int64)
+        self._tau = np.zeros(18)
+        self._WR = np.zeros((18, 3, 3))
+        self._Wp = np.zeros((18, 3))
+        self._row = np.zeros(18)
+        self._refresh_tree()
+        # the first reference: the support foot's point at t = 0 (t2 = 0)
+        self.ctl[0] = 0.0
+        self.ctl[1:4] = self._reference_now()
+
+    def _refresh_tree(self):
+        pl = self.plant
+        self.head_body, self.head_off, self.ref_off = tree_points(pl.tree, self.params)
+
+    def _reference_now(self) -> np.ndarray:
+        pl = self.plant
+        from biped_sim.kernel import _joint_transforms
+        from biped_sim.contact import world_frames
+        _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
+        world_frames(pl.kt, pl.ws, self._WR, self._Wp)
+        out = np.zeros(3)
+        reference_k(pl.q, pl.W_p_root, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
+                    self.ref_off, self._WR, self._Wp, out)
+        return out
+
+    def _on_exchange(self, plant: Plant, t_ns: int):
+        # psi's reference slides from where it is now (on the old support) to the new support
+        self.ctl[1:4] = self._reference_now()
+        self.ctl[0] = t_ns * 1e-9
+
+    def _collect(self):
+        pl = self.plant
+        side_f = other(pl.root.side)
+        for i in range(int(self._ev_all_n[0])):
+            t_ns, kind, arg = (int(x) for x in self._ev_all[i])
+            name = C.EVENT_NAMES.get(kind, str(kind))
+            side = pl.root.side if name.startswith("support") else side_f
+            detail = ("toe", "heel")[arg] if name in ("touchdown", "liftoff", "free_stick") else ""
+            if name.startswith("stop"):
+                st = pl.stops[arg]
+                detail = f"{st.joint} {'<=' if st.upper else '>='} {st.limit}"
+            pl.events.append(Event(t_ns, name, side, detail))
+        self._ev_all_n[0] = 0
+
+    def run(self, *, progress=None, stop_requested=None) -> LoopResult:
+        """Run to the duration or a fall.  ``progress(t_ns)`` is called every chunk;
+        ``stop_requested()`` returning True ends the run early (interrupted)."""
+        pl = self.plant
+        interrupted = False
+        while pl.fallen is None and pl.t_ns < self.duration_ns:
+            if stop_requested is not None and stop_requested():
+                interrupted = True
+                break
+            n = min(self.CHUNK, (self.duration_ns - pl.t_ns) // pl.dt_ns)
+            if n <= 0:
+                break
+            if pl._pending_exchange:
+                n = 1
+            code, k, used = run_chunk(
+                pl.kt, pl.geo, pl.q, pl.qd, pl._mode, pl._fs, pl.W_p_root, self.ctl, self.p, self.iv,
+                np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
+                np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, pl._free_buf, pl._books, pl._ev,
+                pl._evn, pl._forces, self._ev_all, self._ev_all_n, self.log, self._log_n, self._tau,
+                self._WR, self._Wp, self._row)
+            pl.t_ns += int(k) * pl.dt_ns
+            self._collect()
+            if code != C.R_DONE:
+                pl.finish_step(code=int(code), used=float(used), tau=self._tau.copy())
+                self._refresh_tree()
+            else:
+                pl._sync_books()
+                pl._last_finite = (pl.q.copy(), pl.qd.copy())
+            if pl._pending_exchange and pl.fallen is None and pl._exchange_allowed(pl.t_ns):
+                pl._exchange(pl.t_ns, reason="stick")
+                self._refresh_tree()
+            if progress is not None:
+                progress(pl.t_ns)
+        pl._sync_books()
+        return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])].copy(), interrupted=interrupted)

@@ -1,0 +1,101 @@
+"""Walking metrics and energy of a run (paper section IV, Table II; model card "Evaluation").
+
+Definitions:
+
+* a step is one support exchange; step length is the forward (y) distance between
+  successive support-foot (ankle) positions; velocity is the forward displacement of
+  the pelvis over the run time;
+* E_input = sum_i integral tau_i q_dot_i dt (Eq. 25), signed, integrated with the
+  state's RK4 stages; E_Q = E_p + E_k + E_v at the end of the run (Eqs. 27-30), E_p
+  from the links' COM heights above the floor; eta = E_Q / E_input (Eq. 31);
+* average power: the paper does not define it, so three are reported: signed
+  (E_input / T), absolute (mean of sum_i |tau_i q_dot_i|) and positive-only (mean of
+  the positive part of each tau_i q_dot_i), sampled at the start of every period;
+* losses: joint viscous, floor friction (slip), impact (floor and joint stops).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from biped_sim.plant import Plant
+
+from .loop import L_PABS, L_PELVY, L_PPOS, L_T, LOG_NAMES, mode_name
+
+SUMMARY_FIELDS = (
+    "case", "kpz", "d", "duration_s", "fell", "fall_time_s", "fall_reason", "interrupted", "steps",
+    "step_length_m", "velocity_mps", "input_energy_j", "initial_mechanical_energy_j", "mechanical_energy_j",
+    "energy_utilization", "average_power_signed_w", "average_power_abs_w", "average_power_positive_w",
+    "viscous_loss_j", "friction_loss_j", "impact_loss_j", "stop_impact_loss_j", "energy_residual_j",
+    "slip_events", "tiptoe_time_s", "forward_progress_m", "simulated_time_s", "wall_time_s", "real_time_factor",
+)
+
+
+def _count(events, kinds) -> int:
+    return sum(1 for e in events if e.kind in kinds)
+
+
+def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, duration_s: float,
+              wall_time_s: float, interrupted: bool = False) -> dict:
+    """The summary.json fields from the plant's books and events and the run's log."""
+    b = plant.books
+    T = plant.t_ns * 1e-9
+    E_Q = plant.mechanical_energy()
+    steps = plant.steps
+    pos = np.asarray(plant.support_positions)
+    step_len = float(np.mean(np.diff(pos))) if len(pos) > 1 else 0.0
+    pel = log[:, L_PELVY] if len(log) else np.zeros(1)
+    progress = float(pel[-1] - pel[0]) if len(log) else 0.0
+    tiptoe = 0.0
+    if len(log):
+        codes = log[:, 8].astype(int)
+        dt = plant.dt_ns * 1e-9
+        tiptoe = float(np.sum((codes % 3) != 0) * dt)   # support on its toe or heel (point contact)
+    out = {
+        "case": case, "kpz": kpz, "d": d, "duration_s": duration_s,
+        "fell": plant.fallen is not None,
+        "fall_time_s": None if plant.fallen is None else plant.fallen.t_ns * 1e-9,
+        "fall_reason": None if plant.fallen is None else plant.fallen.reason,
+        "interrupted": interrupted,
+        "steps": steps, "step_length_m": step_len,
+        "velocity_mps": progress / T if T > 0 else 0.0,
+        "input_energy_j": b.input,
+        "initial_mechanical_energy_j": plant.E_Q0,
+        "mechanical_energy_j": E_Q,
+        "energy_utilization": E_Q / b.input if b.input != 0 else None,
+        "average_power_signed_w": b.input / T if T > 0 else 0.0,
+        "average_power_abs_w": float(np.mean(log[:, L_PABS])) if len(log) else 0.0,
+        "average_power_positive_w": float(np.mean(log[:, L_PPOS])) if len(log) else 0.0,
+        "viscous_loss_j": b.viscous, "friction_loss_j": b.friction,
+        "impact_loss_j": b.impact, "stop_impact_loss_j": b.stop_impact,
+        "energy_residual_j": b.input - (E_Q - plant.E_Q0) - b.losses(),
+        "slip_events": _count(plant.events, ("free_slip", "support_slip")),
+        "tiptoe_time_s": tiptoe,
+        "forward_progress_m": progress,
+        "simulated_time_s": T,
+        "wall_time_s": wall_time_s,
+        "real_time_factor": T / wall_time_s if wall_time_s > 0 else None,
+    }
+    return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in out.items()}
+
+
+def gait_timeline(log: np.ndarray) -> list[tuple[float, str]]:
+    """(start time [s], mode name) of every gait-mode segment of a run."""
+    out = []
+    last = None
+    for t_ns, code in zip(log[:, L_T], log[:, 8]):
+        if code != last:
+            out.append((t_ns * 1e-9, mode_name(int(code))))
+            last = code
+    return out
+
+
+def step_table(plant: Plant) -> list[dict]:
+    """Per step: exchange time [s], step time [s], step length [m]."""
+    times = [0.0] + [t * 1e-9 for t in plant.exchange_times_ns]
+    pos = plant.support_positions
+    return [{"step": i, "time_s": times[i], "step_time_s": times[i] - times[i - 1],
+             "step_length_m": pos[i] - pos[i - 1]} for i in range(1, len(pos))]
+
+
+__all__ = ["SUMMARY_FIELDS", "summarize", "gait_timeline", "step_table", "LOG_NAMES"]
