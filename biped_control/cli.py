@@ -174,3 +174,41 @@ def _run_args(p):
 def cmd_run(args) -> int:
     args.case, args.kpz, args.d, args.no_plots = 4, None, None, False
     return cmd_walk(args)
+
+
+def _search_args(p):
+    p.add_argument("--budget", type=int, default=200, help="number of candidate evaluations (default 200)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    p.add_argument("--out", default="runs/search", help="output directory (default runs/search)")
+    p.add_argument("--resume", action="store_true", help="continue the search saved in --out")
+    p.add_argument("--seed", type=int, default=1, help="optimiser seed (default 1)")
+    p.add_argument("--horizon", type=float, default=8.0, help="simulated seconds per case and candidate (default 8)")
+    p.add_argument("--cases", default="1,2,3,4,5", help="cases every candidate is scored on")
+    p.add_argument("--popsize", type=int, help="CMA-ES population (default: cma's)")
+
+
+@command("search", "search the model card's open choices (CMA-ES) for a configuration that walks", _search_args)
+def cmd_search(args) -> int:
+    from .search import run_search
+    cfg = load_model(getattr(args, "config", None))
+    try:
+        cases = [int(c) for c in args.cases.split(",") if c.strip()]
+    except ValueError:
+        return _fail(f"--cases must be comma-separated integers, got {args.cases!r}")
+    if not cases or any(c not in cfg.cases for c in cases):
+        return _fail(f"unknown case(s) in {args.cases!r}; the paper has cases {sorted(cfg.cases)}")
+    if args.budget < 1 or args.jobs < 1 or not args.horizon > 0:
+        return _fail(f"--budget, --jobs and --horizon must be positive, got {args.budget}, {args.jobs}, "
+                     f"{args.horizon}")
+    try:
+        out = _writable_dir(args.out)
+    except UsageError as exc:
+        return _fail(str(exc))
+    if args.resume and not (out / "search_state.pkl").exists():
+        return _fail(f"--resume: no saved search in {out}")
+    best = run_search(out=out, budget=args.budget, jobs=args.jobs, seed=args.seed, horizon_s=args.horizon,
+                      cases=cases, config=getattr(args, "config", None), resume=args.resume,
+                      popsize=args.popsize, progress=lambda m: print(m, file=sys.stderr))
+    print(f"best score {best['score']:.3f} of 4 after {best.get('eval')} evaluations; "
+          f"config: {out / 'best_config.yaml'}")
+    return 0

@@ -71,6 +71,7 @@ def support_reference_k(q, W_p_root, ref_kind, ref_off, offset, WR, Wp, out):
         point_world(WR, Wp, 1, ref_off, out)
         for r in range(3):
             out[r] += W_p_root[r]
+        out[2] = W_p_root[2]      # the floor under the point (see visual_lifting.support_reference)
     out[1] += offset
 
 

@@ -20,7 +20,10 @@ from biped_sim.model import Model
 from biped_sim.plant import Event, Plant
 from biped_sim.tree import other
 
-from .compiled import combined_torque_k, pack_params, reference_k, tree_points
+from biped_sim.contact import world_frames
+from biped_sim.kernel import _joint_transforms
+
+from .compiled import I_REF, P_OFF, combined_torque_k, pack_params, reference_k, support_reference_k, tree_points
 from .params import ControlParams
 
 # log columns (one row per sampling period, at the start of the period)
@@ -161,23 +164,26 @@ class ClosedLoop:
         self._Wp = np.zeros((18, 3))
         self._row = np.zeros(18)
         self._refresh_tree()
-        # the first reference: the support foot's point at t = 0 (t2 = 0)
+        # the first reference: the support foot's point at t = 0 (t2 = 0), no slide
         self.ctl[0] = 0.0
-        self.ctl[1:4] = self._reference_now()
+        self.ctl[1:4] = self._reference_now(sliding=False)
 
     def _refresh_tree(self):
         pl = self.plant
         self.head_body, self.head_off, self.ref_off = tree_points(pl.tree, self.params)
 
-    def _reference_now(self) -> np.ndarray:
+    def _reference_now(self, *, sliding: bool = True) -> np.ndarray:
+        """psi's reference now: the sliding one, or the support foot's own point."""
         pl = self.plant
-        from biped_sim.kernel import _joint_transforms
-        from biped_sim.contact import world_frames
         _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
         world_frames(pl.kt, pl.ws, self._WR, self._Wp)
         out = np.zeros(3)
-        reference_k(pl.q, pl.W_p_root, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
-                    self.ref_off, self._WR, self._Wp, out)
+        if sliding:
+            reference_k(pl.q, pl.W_p_root, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
+                        self.ref_off, self._WR, self._Wp, out)
+        else:
+            support_reference_k(pl.q, pl.W_p_root, self.iv[I_REF], self.ref_off, self.p[P_OFF], self._WR,
+                                self._Wp, out)
         return out
 
     def _on_exchange(self, plant: Plant, t_ns: int):

@@ -30,13 +30,21 @@ class Reference:
 
 
 def support_reference(tree: KinematicTree, *, q, W_p_root, params: ControlParams, frames=None) -> np.ndarray:
-    """World position (3,) [m] of psi's reference on the current support foot (+ forward offset)."""
+    """World position (3,) [m] of psi's reference on the current support foot (+ forward offset).
+
+    The reference is the floor point under the chosen foot point (toe, ankle, heel or
+    the contact pivot): psi_d,z = 2.30 m is then a height above the floor, and the
+    lifting force Kp_z (2.30 - z_head) is the model card's ~1.05 body weights for the
+    head top of the upright robot, whichever point of the foot psi is measured from.
+    """
     side = tree.root.side
     kind = params.psi_reference
+    W_root = np.asarray(W_p_root, dtype=float)
     if kind == "contact_point":
-        W_p = np.asarray(W_p_root, dtype=float) + np.array([0.0, q[0], 0.0])
+        W_p = W_root + np.array([0.0, q[0], 0.0])
     else:
-        W_p = point_position(tree, q=q, point=f"{side}_{kind}", W_p_root=W_p_root, frames=frames)
+        W_p = point_position(tree, q=q, point=f"{side}_{kind}", W_p_root=W_p_root, frames=frames).copy()
+        W_p[2] = W_root[2]
     return W_p + np.array([0.0, params.psi_offset, 0.0])
 
 

@@ -194,7 +194,8 @@ REQUIRED_OPEN_CHOICES = (
     "q8_axis", "foot_length", "ankle_offset", "psi_point", "psi_reference",
     "psi_reference_offset", "psi_axes", "psi_reference_slide_time",
     "sign_t2", "sign_t3", "sign_t5", "sign_t6", "sign_t7", "sign_w8",
-    "knee_stop", "ankle_range", "waist_range", "exchange_requires_airborne",
+    "knee_stop", "ankle_range", "waist_range", "stop_model", "stop_stiffness", "stop_damping",
+    "exchange_requires_airborne",
     "min_step_time", "initial_free_hip", "initial_free_knee", "initial_free_ankle",
     "initial_lean",
 )

@@ -31,7 +31,10 @@ index  meaning
 6      free-foot slip sign
 7      free-foot point carrying the stick (tangential) row: 0 toe, 1 heel
 8      free foot fully airborne since the last support exchange (0/1)
-9..    joint stop k active (0/1)
+9      free foot just left the floor as a lifting support (0/1): it is not put back
+       on the floor by the resting check (only by a touchdown impact) until it rises
+       above the clearance; this breaks the support ping-pong of a double support
+10..   joint stop k active (0/1)
 =====  ====================================================================
 
 Both sole points of a foot lying on the floor have the same horizontal velocity
@@ -50,7 +53,7 @@ import numpy as np
 from .kernel import _JIT, _bias, _joint_transforms, _mass_matrix
 
 AIR, STICK, SLIP = 0, 1, 2
-M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_STOP = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_STOP = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
 MAX_STOPS = 8
 MODE_LEN = M_STOP + MAX_STOPS
 MAX_ROWS = 4 + MAX_STOPS
@@ -76,7 +79,7 @@ FS_LEN = 2
 
 Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
-                        "fall_head_z need_airborne clearance")
+                        "fall_head_z need_airborne clearance stop_k stop_c")
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt")
 
 
@@ -359,6 +362,20 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     rhs = ws.rhs
     for i in range(n):
         rhs[i] = tau[i] - ws.b[i] - kt.damping[i] * qd[i]
+    p_spring = 0.0
+    if geo.stop_k > 0.0:
+        # compliant range stops: a one-sided spring-damper that only pushes out of the range
+        for k in range(geo.n_stops):
+            j0 = geo.stop_idx[k]
+            pen = geo.stop_sign[k] * (q[j0] - geo.stop_lim[k])     # < 0 inside the stop
+            if pen < 0.0:
+                ts = -geo.stop_k * pen - geo.stop_c * geo.stop_sign[k] * qd[j0]
+                if ts < 0.0:
+                    ts = 0.0
+                ts *= geo.stop_sign[k]
+                rhs[j0] += ts
+                F[F_STOP + k] = ts
+                p_spring += ts * qd[j0]
     _chol_solve(ws.L, free, rhs, ws.y, cw.X[0])
     for r in range(m):
         _chol_solve(ws.L, free, cw.G[r], ws.y, cw.X[1 + r])
@@ -473,7 +490,7 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
             ps += lam * vel
     F[F_PFRIC] = pf
     F[F_PCON] = pc
-    F[F_PSTOP] = ps
+    F[F_PSTOP] = ps + p_spring
     return True
 
 
@@ -700,7 +717,7 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
         _point_zv(kt, cw, geo.foot_body, geo.pts_free[ap], qd, rootz, zv)
         g[4] = mode[M_FS] * zv[2]
         is_pos[4] = 0
-    for k in range(geo.n_stops):
+    for k in range(geo.n_stops if geo.stop_k == 0.0 else 0):
         if mode[M_STOP + k] == 0:
             j0 = geo.stop_idx[k]
             g[5 + k] = geo.stop_sign[k] * (q[j0] - geo.stop_lim[k])
@@ -781,7 +798,7 @@ def _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
             if F[F_LN + pt] < -TOL_F:
                 return False
             nsum += F[F_LN + pt]
-        else:
+        elif mode[M_JUSTLEFT] == 0:
             _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
             if zv[0] <= 1e-9 and zv[1] <= 1e-9:
                 if _point_acc(kt, geo, ws, cw, geo.foot_body, geo.pts_free[pt], 2, cw.qdd) < -1e-9:
@@ -812,7 +829,7 @@ def _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf, tau):
             resting[pt] = 1
         else:
             _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
-            resting[pt] = 1 if (zv[0] <= 1e-9 and zv[1] <= 1e-9) else 0
+            resting[pt] = 1 if (zv[0] <= 1e-9 and zv[1] <= 1e-9 and mode[M_JUSTLEFT] == 0) else 0
     cur = mode[M_CT] + 2 * mode[M_CH]
     # candidate point sets as bitmasks (toe = 1, heel = 2), current first
     cands = np.empty(5, dtype=np.int64)
@@ -1070,6 +1087,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             # momentary release: both free sole points above the clearance
             if mode[M_CT] == 0 and mode[M_CH] == 0 and min(g1[0], g1[1]) > geo.clearance:
                 mode[M_AIRBORNE] = 1
+                mode[M_JUSTLEFT] = 0
             for i in range(n):
                 q[i] = q1[i]
                 qd[i] = v1[i]
@@ -1117,6 +1135,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             res = impact(kt, geo, q, qd, mode, fs, best, -1, -1, stick_try, ws, cw, free_buf, books)
             if res < 0:
                 return R_SINGULAR, t
+            mode[M_JUSTLEFT] = 0
             _record(ev, evn, EV_TOUCHDOWN, best, t)
             if res == STICK and _free_contact(mode) and (mode[M_AIRBORNE] == 1 or not geo.need_airborne):
                 return R_EXCHANGE, t

@@ -146,6 +146,8 @@ def make_geo(model: Model, tree: KinematicTree, stops: list[StopSpec]):
         fall_head_z=float(cfg.fall_head_height),
         need_airborne=bool(cfg.choice("exchange_requires_airborne")),
         clearance=float(cfg.airborne_clearance),
+        stop_k=float(cfg.choice("stop_stiffness")) if cfg.choice("stop_model") == "spring" else 0.0,
+        stop_c=float(cfg.choice("stop_damping")),
     )
 
 
@@ -202,7 +204,10 @@ class Plant:
         self._pending_exchange = False
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
         self._set_root(root, q, qd, W_p_root)
-        self._mode[C.M_AIRBORNE] = 1
+        # the airborne rule counts from the start too: the free foot must first clear the floor
+        f = other(root.side)
+        self._mode[C.M_AIRBORNE] = int(min(self.point(f"{f}_toe")[2], self.point(f"{f}_heel")[2])
+                                       > self.model.config.airborne_clearance)
         self.support_positions.append(self._support_y())
         self.E_Q0 = self.mechanical_energy()
         self._last_finite = (self.q.copy(), self.qd.copy())
@@ -410,6 +415,7 @@ class Plant:
             # floor before it can become the support again (the airborne rule)
             nm[C.M_CT] = nm[C.M_CH] = 0
             nm[C.M_AIRBORNE] = 0
+            nm[C.M_JUSTLEFT] = 1
         else:
             nm[C.M_CT] = 1 if (old_flat or old_pivot == "toe") else 0
             nm[C.M_CH] = 1 if (old_flat or old_pivot == "heel") else 0

@@ -110,6 +110,15 @@ open_choices:
   waist_range:                      # q8 range [low, high] rad; null = off
     value: null
     range: [-1.5, 1.5]
+  stop_model:                       # joint stops as unilateral constraints (plastic impact) or compliant spring-dampers
+    value: constraint
+    choices: [constraint, spring]
+  stop_stiffness:
+    value: 2000.0
+    range: [200.0, 20000.0]         # N m/rad (spring stops)
+  stop_damping:
+    value: 20.0
+    range: [0.0, 200.0]             # N m s/rad (spring stops)
   exchange_requires_airborne:
     value: true
     choices: [false, true]

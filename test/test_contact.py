@@ -39,7 +39,7 @@ def _geo(foot_body, pts_free, *, mu_s=1.0, mu_k=0.7, foot_len=0.26, pivot_is_toe
         mu_s=mu_s, mu_k=mu_k, alpha=50.0, n_stops=np.int64(0), stop_idx=np.zeros(C.MAX_STOPS, dtype=np.int64),
         stop_lim=np.zeros(C.MAX_STOPS), stop_sign=np.ones(C.MAX_STOPS), check_body=np.zeros(0, dtype=np.int64),
         check_off=np.zeros((0, 3)), head_body=np.int64(foot_body), head_off=np.array([0.0, 0.0, 10.0]),
-        fall_head_z=-1e9, need_airborne=False, clearance=0.005)
+        fall_head_z=-1e9, need_airborne=False, clearance=0.005, stop_k=0.0, stop_c=0.0)
 
 
 class KernelRun:

@@ -1,0 +1,245 @@
+"""Systematic search over the model card's open choices (``biped search``).
+
+Every open choice is a search variable within its documented range: continuous ones
+directly, discrete ones (axes, points, signs, rules) and optional ones (a stop that
+may be off) through a continuous variable that is rounded, so that one CMA-ES
+(the ``cma`` package) proposes all of them; the paper's numbers are never touched.
+A candidate is scored by how the five paper cases walk with it, over a screening
+horizon: time before a fall, support exchanges, forward progress and a plausible
+posture (head well above the waist).  No number of the paper's Table II enters.
+The trace of every evaluation is kept (CSV); the best set is written as a complete
+model file that ``biped walk --config FILE`` takes; ``--resume`` continues a search
+from its saved optimiser state.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import pickle
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from biped_sim.config import DEFAULT_MODEL_PATH, ModelConfig, load_model, with_choices
+from biped_sim.model import model_from_config
+
+from .loop import L_HEADZ, L_WAISTZ, ClosedLoop
+from .params import control_params
+
+
+@dataclass(frozen=True)
+class Var:
+    name: str
+    kind: str                    # "float", "choice", "pair" (a [low, high] stop), "optional" (float or null)
+    lo: float = 0.0
+    hi: float = 1.0
+    choices: tuple = ()
+
+
+def search_space(cfg: ModelConfig) -> list[Var]:
+    """One variable per open choice, from the documented ranges in the model file."""
+    out = []
+    for name, oc in cfg.open_choices.items():
+        if oc.choices is not None:
+            out.append(Var(name, "choice", choices=tuple(oc.choices)))
+        elif name in ("ankle_range", "waist_range"):
+            out.append(Var(name, "pair", oc.range[0], oc.range[1]))
+        elif name == "knee_stop":
+            out.append(Var(name, "optional", oc.range[0], oc.range[1]))
+        else:
+            out.append(Var(name, "float", oc.range[0], oc.range[1]))
+    return out
+
+
+def dimension(space: list[Var]) -> int:
+    return sum({"float": 1, "choice": 1, "optional": 2, "pair": 3}[v.kind] for v in space)
+
+
+def decode(space: list[Var], x: np.ndarray) -> dict:
+    """Open-choice values from a point of the unit cube."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    vals = {}
+    i = 0
+    for v in space:
+        if v.kind == "float":
+            vals[v.name] = float(v.lo + x[i] * (v.hi - v.lo))
+            i += 1
+        elif v.kind == "choice":
+            k = min(int(x[i] * len(v.choices)), len(v.choices) - 1)
+            vals[v.name] = v.choices[k]
+            i += 1
+        elif v.kind == "optional":
+            vals[v.name] = None if x[i] < 0.5 else float(v.lo + x[i + 1] * (v.hi - v.lo))
+            i += 2
+        else:  # pair: on/off, low, high (sorted)
+            if x[i] < 0.5:
+                vals[v.name] = None
+            else:
+                a, b = sorted((v.lo + x[i + 1] * (v.hi - v.lo), v.lo + x[i + 2] * (v.hi - v.lo)))
+                vals[v.name] = [float(a), float(b)]
+            i += 3
+    return vals
+
+
+def encode(space: list[Var], vals: dict) -> np.ndarray:
+    """The unit-cube point of a set of open-choice values (the starting point)."""
+    x = []
+    for v in space:
+        val = vals[v.name]
+        if v.kind == "float":
+            x.append((val - v.lo) / (v.hi - v.lo) if v.hi > v.lo else 0.5)
+        elif v.kind == "choice":
+            x.append((v.choices.index(val) + 0.5) / len(v.choices))
+        elif v.kind == "optional":
+            x += [0.25, 0.5] if val is None else [0.75, (val - v.lo) / (v.hi - v.lo)]
+        else:
+            if val is None:
+                x += [0.25, 0.4, 0.6]
+            else:
+                x += [0.75, (val[0] - v.lo) / (v.hi - v.lo), (val[1] - v.lo) / (v.hi - v.lo)]
+    return np.clip(np.array(x, dtype=float), 0.0, 1.0)
+
+
+# ------------------------------------------------------------------------------ scoring
+
+def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float) -> dict:
+    """Walk one case for ``horizon_s``; the raw figures the score is built from."""
+    model = model_from_config(cfg)
+    loop = ClosedLoop(model, control_params(cfg, case=case), duration_ns=int(horizon_s * 1e9))
+    res = loop.run()
+    p = res.plant
+    log = res.log
+    T = p.t_ns * 1e-9
+    head_above = float(np.mean(log[:, L_HEADZ] - log[:, L_WAISTZ])) if len(log) else 0.0
+    pel = p.support_positions
+    return {"case": case, "time_s": T, "fell": p.fallen is not None,
+            "reason": None if p.fallen is None else p.fallen.reason.split(":")[0],
+            "steps": p.steps, "progress_m": float(pel[-1] - pel[0]) if pel else 0.0,
+            "head_above_waist_m": head_above}
+
+
+def case_score(r: dict, horizon_s: float) -> float:
+    """In [0, 4]: survival + stepping + progress + posture, each in [0, 1].
+
+    survival: fraction of the horizon before a fall; stepping: support exchanges, up
+    to one per 0.6 s of the horizon; progress: forward progress up to 0.2 m/s of the
+    horizon (the walking goal of 6 m in 30 s), backward progress counts zero;
+    posture: the head at least 0.5 m above the waist on average.
+    """
+    surv = min(r["time_s"] / horizon_s, 1.0)
+    stepping = min(r["steps"] / (horizon_s / 0.6), 1.0)
+    prog = min(max(r["progress_m"], 0.0) / (0.2 * horizon_s), 1.0)
+    posture = min(max(r["head_above_waist_m"], 0.0) / 0.5, 1.0)
+    return surv + stepping * surv + prog * surv + posture * surv
+
+
+def _evaluate(job):
+    cfg_path, vals, cases, horizon = job
+    cfg = with_choices(load_model(cfg_path), **vals)
+    out = []
+    for c in cases:
+        try:
+            out.append(evaluate_case(cfg, c, horizon))
+        except Exception as exc:  # a candidate that crashes the plant scores zero, with the reason kept
+            out.append({"case": c, "time_s": 0.0, "fell": True, "reason": f"error: {exc}", "steps": 0,
+                        "progress_m": 0.0, "head_above_waist_m": 0.0})
+    return out
+
+
+# ------------------------------------------------------------------------------ the search
+
+def write_config(path: Path, base_path: str | None, vals: dict, *, note: str) -> None:
+    """A complete model file: the base file with the open choices replaced."""
+    src = Path(base_path) if base_path else DEFAULT_MODEL_PATH
+    data = yaml.safe_load(src.read_text())
+    for k, v in vals.items():
+        data["open_choices"][k]["value"] = v
+    text = f"# {note}\n" + yaml.safe_dump(data, sort_keys=False)
+    load_model_text_check(text)
+    path.write_text(text)
+
+
+def load_model_text_check(text: str) -> None:
+    from biped_sim.config import parse_model
+    parse_model(yaml.safe_load(text), source="<search result>")
+
+
+def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s: float = 8.0,
+               cases=(1, 2, 3, 4, 5), config: str | None = None, resume: bool = False, popsize: int | None = None,
+               sigma0: float = 0.25, progress=print) -> dict:
+    import cma
+
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = load_model(config)
+    space = search_space(cfg)
+    state_path = out / "search_state.pkl"
+    trace_path = out / "trace.csv"
+    if resume and state_path.exists():
+        with open(state_path, "rb") as fh:
+            st = pickle.load(fh)
+        es, n_eval, best = st["es"], st["n_eval"], st["best"]
+        progress(f"resuming after {n_eval} evaluations (best score {best['score']:.3f})")
+    else:
+        x0 = encode(space, {v.name: cfg.choice(v.name) for v in space})
+        opts = {"seed": seed, "bounds": [0.0, 1.0], "verbose": -9}
+        if popsize:
+            opts["popsize"] = popsize
+        es = cma.CMAEvolutionStrategy(x0, sigma0, opts)
+        n_eval, best = 0, {"score": -1.0}
+        with open(trace_path, "w", newline="") as fh:
+            csv.writer(fh).writerow(["eval", "score"] + [f"case{c}_{k}" for c in cases
+                                                          for k in ("time", "steps", "progress", "reason")]
+                                    + ["values"])
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+        while n_eval < budget:
+            X = es.ask()
+            cands = [decode(space, x) for x in X]
+            jobs_ = [(config, v, list(cases), horizon_s) for v in cands]
+            results = list(pool.map(_evaluate, jobs_))
+            scores = [sum(case_score(r, horizon_s) for r in rs) / len(cases) for rs in results]
+            es.tell(X, [-s for s in scores])   # cma minimises
+            with open(trace_path, "a", newline="") as fh:
+                w = csv.writer(fh)
+                for v, rs, s in zip(cands, results, scores):
+                    n_eval += 1
+                    w.writerow([n_eval, f"{s:.4f}"] + [x for r in rs for x in
+                               (f"{r['time_s']:.2f}", r["steps"], f"{r['progress_m']:.2f}", r["reason"])]
+                               + [json.dumps(v)])
+                    if s > best["score"]:
+                        best = {"score": s, "values": v, "results": rs, "eval": n_eval}
+            with open(state_path, "wb") as fh:
+                pickle.dump({"es": es, "n_eval": n_eval, "best": best}, fh)
+            write_config(out / "best_config.yaml", config, best["values"],
+                         note=f"biped search: best of {n_eval} evaluations, score {best['score']:.3f} "
+                              f"(horizon {horizon_s} s, cases {list(cases)})")
+            (out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
+            progress(f"{n_eval}/{budget} evaluations, best score {best['score']:.3f} "
+                     f"(max 4), {time.perf_counter() - t0:.0f} s")
+    plot_trace(trace_path, out / "score.png")
+    return best
+
+
+def plot_trace(trace_path: Path, png: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    with open(trace_path) as fh:
+        rows = list(csv.DictReader(fh))
+    s = np.array([float(r["score"]) for r in rows])
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.plot(np.arange(1, len(s) + 1), s, ".", ms=3, label="candidate")
+    ax.plot(np.arange(1, len(s) + 1), np.maximum.accumulate(s), "-", label="best so far")
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("score (max 4)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
