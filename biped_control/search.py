@@ -43,10 +43,18 @@ class Var:
     choices: tuple = ()
 
 
+# Open choices the search does not vary, with the reason: without the airborne rule a
+# double support "exchanges" back and forth every few steps (the model card: a "step"
+# every 0.15 s), which is not walking and would only game the stepping score.
+FIXED = {"exchange_requires_airborne": True}
+
+
 def search_space(cfg: ModelConfig) -> list[Var]:
     """One variable per open choice, from the documented ranges in the model file."""
     out = []
     for name, oc in cfg.open_choices.items():
+        if name in FIXED:
+            continue
         if oc.choices is not None:
             out.append(Var(name, "choice", choices=tuple(oc.choices)))
         elif name in ("ankle_range", "waist_range"):
@@ -118,23 +126,25 @@ def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float) -> dict:
     log = res.log
     T = p.t_ns * 1e-9
     head_above = float(np.mean(log[:, L_HEADZ] - log[:, L_WAISTZ])) if len(log) else 0.0
-    pel = p.support_positions
+    pel = np.asarray(p.support_positions)
+    forward_steps = int(np.sum(np.diff(pel) > 0.05)) if len(pel) > 1 else 0
     return {"case": case, "time_s": T, "fell": p.fallen is not None,
             "reason": None if p.fallen is None else p.fallen.reason.split(":")[0],
-            "steps": p.steps, "progress_m": float(pel[-1] - pel[0]) if pel else 0.0,
+            "steps": p.steps, "forward_steps": forward_steps,
+            "progress_m": float(pel[-1] - pel[0]) if len(pel) else 0.0,
             "head_above_waist_m": head_above}
 
 
 def case_score(r: dict, horizon_s: float) -> float:
     """In [0, 4]: survival + stepping + progress + posture, each in [0, 1].
 
-    survival: fraction of the horizon before a fall; stepping: support exchanges, up
-    to one per 0.6 s of the horizon; progress: forward progress up to 0.2 m/s of the
+    survival: fraction of the horizon before a fall; stepping: forward steps (support
+    exchanges that put the new support at least 5 cm ahead), up to one per 0.6 s; progress: forward progress up to 0.2 m/s of the
     horizon (the walking goal of 6 m in 30 s), backward progress counts zero;
     posture: the head at least 0.5 m above the waist on average.
     """
     surv = min(r["time_s"] / horizon_s, 1.0)
-    stepping = min(r["steps"] / (horizon_s / 0.6), 1.0)
+    stepping = min(r.get("forward_steps", 0) / (horizon_s / 0.6), 1.0)
     prog = min(max(r["progress_m"], 0.0) / (0.2 * horizon_s), 1.0)
     posture = min(max(r["head_above_waist_m"], 0.0) / 0.5, 1.0)
     return surv + stepping * surv + prog * surv + posture * surv
@@ -142,14 +152,14 @@ def case_score(r: dict, horizon_s: float) -> float:
 
 def _evaluate(job):
     cfg_path, vals, cases, horizon = job
-    cfg = with_choices(load_model(cfg_path), **vals)
+    cfg = with_choices(load_model(cfg_path), **vals, **FIXED)
     out = []
     for c in cases:
         try:
             out.append(evaluate_case(cfg, c, horizon))
         except Exception as exc:  # a candidate that crashes the plant scores zero, with the reason kept
             out.append({"case": c, "time_s": 0.0, "fell": True, "reason": f"error: {exc}", "steps": 0,
-                        "progress_m": 0.0, "head_above_waist_m": 0.0})
+                        "forward_steps": 0, "progress_m": 0.0, "head_above_waist_m": 0.0})
     return out
 
 
@@ -159,7 +169,7 @@ def write_config(path: Path, base_path: str | None, vals: dict, *, note: str) ->
     """A complete model file: the base file with the open choices replaced."""
     src = Path(base_path) if base_path else DEFAULT_MODEL_PATH
     data = yaml.safe_load(src.read_text())
-    for k, v in vals.items():
+    for k, v in {**vals, **FIXED}.items():
         data["open_choices"][k]["value"] = v
     text = f"# {note}\n" + yaml.safe_dump(data, sort_keys=False)
     load_model_text_check(text)

@@ -105,3 +105,66 @@ def run_all(model: Model, *, only: list[str] | None = None, quick: bool = False,
         out.update(fn(model, quick))
     out["machine"] = machine()
     return out
+
+
+def hybrid_step_us(model: Model, *, n_steps: int = 5000, repeats: int = 3) -> dict:
+    """Microseconds per hybrid step (contact solve at every RK4 stage, force checks,
+    event detection and location, integration) stepped inside compiled code, over the
+    first 0.25 s of the standing robot with zero torque (its free toe touches down and
+    slips: a contact phase), next to the core dynamics step of the same run."""
+    from . import contact as C
+    from .plant import Plant
+    import numba as nb
+
+    @nb.njit(cache=False)
+    def loop(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, fb, books, ev, evn, forces, n):
+        done = 0
+        for _ in range(n):
+            evn[0] = 0
+            code, used = C.advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, fb, books, ev, evn, forces)
+            if code != C.R_DONE:
+                break
+            done += 1
+        return done
+
+    def once():
+        p = Plant(model)
+        tau = np.zeros(18)
+        args = (p.kt, p.geo, p.q, p.qd, tau, p._mode, p._fs, 2e-4, p.ws, p.cw, p._free_buf, p._books, p._ev,
+                p._evn, p._forces)
+        t0 = time.perf_counter()
+        done = loop(*args, n_steps)
+        return (time.perf_counter() - t0) / max(done, 1) * 1e6
+    once()  # compile
+    return _best_of(once, repeats)
+
+
+@figure("hybrid")
+def _hybrid(model: Model, quick: bool) -> dict:
+    h = hybrid_step_us(model, n_steps=1250)
+    core = dynamics_step_us(model, n_steps=5000 if quick else 20000)
+    return {"hybrid_step_us": round(h, 3), "hybrid_core_step_us": round(core, 3),
+            "hybrid_step_ratio": round(h / core, 3)}
+
+
+@figure("walk")
+def _walk(model: Model, quick: bool) -> dict:
+    """The closed-loop walk of case 4 (controller at every sampling period) and the
+    five-case sweep on the machine's cores."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from biped_control.cli import sweep
+    from biped_control.walk import WalkSpec, run_walk
+    dur = 5.0 if quick else 30.0
+    run_walk(WalkSpec(case=4, duration_s=0.05), cfg=model.config)  # compile / load the cache
+    s, _ = run_walk(WalkSpec(case=4, duration_s=dur), cfg=model.config)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        sweep([1, 2, 3, 4, 5], jobs=os.cpu_count() or 1, duration_s=dur, config=model.config.source
+              if model.config.source != "<memory>" else None, out=Path(d), plots_on=False)
+        sweep_wall = time.perf_counter() - t0
+    return {"walk_real_time_factor": round(s["real_time_factor"], 3),
+            "walk_simulated_s": round(s["simulated_time_s"], 3), "walk_fell": s["fell"],
+            "sweep_wall_s": round(sweep_wall, 3), "sweep_duration_s": dur}

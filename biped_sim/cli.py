@@ -139,4 +139,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run through the package module so that extensions register into one COMMANDS table
+    from biped_sim.cli import main as _main
+    sys.exit(_main())

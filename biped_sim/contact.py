@@ -641,11 +641,11 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
 
 # event kinds recorded in the event buffer
 EV_TOUCHDOWN, EV_LIFTOFF, EV_FREE_SLIP, EV_FREE_STICK, EV_SUP_POINT, EV_SUP_FLAT = 1, 2, 3, 4, 5, 6
-EV_SUP_SLIP, EV_SUP_STICK, EV_STOP_HIT, EV_STOP_RELEASE = 7, 8, 9, 10
+EV_SUP_SLIP, EV_SUP_STICK, EV_STOP_HIT, EV_STOP_RELEASE, EV_INCONSISTENT = 7, 8, 9, 10, 11
 EVENT_NAMES = {EV_TOUCHDOWN: "touchdown", EV_LIFTOFF: "liftoff", EV_FREE_SLIP: "free_slip",
                EV_FREE_STICK: "free_stick", EV_SUP_POINT: "support_point", EV_SUP_FLAT: "support_flat",
                EV_SUP_SLIP: "support_slip", EV_SUP_STICK: "support_stick", EV_STOP_HIT: "stop_hit",
-               EV_STOP_RELEASE: "stop_release"}
+               EV_STOP_RELEASE: "stop_release", EV_INCONSISTENT: "inconsistent_contact"}
 # return codes of advance()
 R_DONE, R_EXCHANGE, R_REPIVOT, R_SUP_LIFTOFF, R_FALL_LINK, R_FALL_HEAD, R_NONFINITE, R_SINGULAR, R_EVENTS = \
     0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -873,14 +873,15 @@ def _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf, tau):
                 continue
             world_frames(kt, ws, cw.WR, cw.Wp)
             if _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, cw.forces):
-                return
+                return True
             fs[FS_ANCHOR] = anchor0
-    # nothing consistent: release the foot; a touchdown event will impact it again
+    # Nothing consistent: rigid contact with Coulomb friction has no solution here (the
+    # Painleve paradox).  Keep the current mode (a contact is then held bilaterally for
+    # this step) rather than chatter between release and re-impact; the caller records it.
     for i in range(mode.shape[0]):
         mode[i] = save[i]
-    mode[M_CT] = 0
-    mode[M_CH] = 0
-    mode[M_FT] = 0
+    fs[FS_ANCHOR] = anchor0
+    return False
 
 
 @nb.njit(**_JIT)
@@ -906,7 +907,13 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     # the first consistent one of the candidates (complementarity by enumeration)
     if not _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
         old_ct, old_ch, old_ft = mode[M_CT], mode[M_CH], mode[M_FT]
-        _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf_tau[0], free_buf_tau[1])
+        found = _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf_tau[0], free_buf_tau[1])
+        # the candidates' stages overwrote the workspace: recompute this state's stage
+        stage(kt, geo, q, qd, free_buf_tau[1], mode, fs, ws, cw, free_buf_tau[0])
+        world_frames(kt, ws, cw.WR, cw.Wp)
+        if not found:
+            _record(ev, evn, EV_INCONSISTENT, 0, t)
+            F = cw.forces
         for pt in range(2):
             before = old_ct if pt == 0 else old_ch
             after = mode[M_CT + pt]
@@ -918,7 +925,8 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
             _record(ev, evn, EV_FREE_SLIP if mode[M_FT] == SLIP else EV_FREE_STICK, mode[M_FS], t)
         if not _free_contact(mode):
             mode[M_FT] = 0
-        return True, R_DONE
+        if found:
+            return True, R_DONE
     nsum = F[F_LN] + F[F_LN + 1]
     # support foot
     if F[F_NSUP] < -TOL_F:
