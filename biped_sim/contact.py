@@ -80,7 +80,8 @@ FS_LEN = 2
 Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
                         "fall_head_z need_airborne clearance stop_k stop_c")
-CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt")
+CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
+                            "gcache dcache gq gqd gmode gvalid")
 
 
 def cworkspace(n: int) -> CWork:
@@ -88,7 +89,9 @@ def cworkspace(n: int) -> CWork:
     return CWork(WR=z((n, 3, 3)), Wp=z((n, 3)), J=z((MAX_ROWS, n)), Jd=z(MAX_ROWS), G=z((MAX_ROWS + 1, n)),
                  X=z((MAX_ROWS + 2, n)), A=z((MAX_ROWS + 1, MAX_ROWS + 1)), rhsA=z(MAX_ROWS + 1),
                  sol=z(MAX_ROWS + 1), phi=z(MAX_ROWS), rows_kind=np.zeros(MAX_ROWS, dtype=np.int64),
-                 rows_pt=np.zeros(MAX_ROWS, dtype=np.int64), qdd=z(n), forces=z(F_LEN), W_vpt=z((2, 3)))
+                 rows_pt=np.zeros(MAX_ROWS, dtype=np.int64), qdd=z(n), forces=z(F_LEN), W_vpt=z((2, 3)),
+                 gcache=z(N_EVCAND), dcache=z(N_EVCAND), gq=z(n), gqd=z(n),
+                 gmode=np.zeros(MODE_LEN, dtype=np.int64), gvalid=np.zeros(1, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- kinematics helpers
@@ -799,6 +802,9 @@ def _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
                 return False
             nsum += F[F_LN + pt]
         elif mode[M_JUSTLEFT] == 0:
+            point_world(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[pt], zv)
+            if zv[2] + rootz > 1e-9:
+                continue            # clear of the floor: nothing to check (cheap test first)
             _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
             if zv[0] <= 1e-9 and zv[1] <= 1e-9:
                 if _point_acc(kt, geo, ws, cw, geo.foot_body, geo.pts_free[pt], 2, cw.qdd) < -1e-9:
@@ -999,6 +1005,32 @@ def _stage_powers(kt, v, tau, F, out):
 
 
 @nb.njit(**_JIT)
+def _cache_hit(cw, q, qd, mode):
+    if cw.gvalid[0] == 0:
+        return False
+    for i in range(q.shape[0]):
+        if q[i] != cw.gq[i] or qd[i] != cw.gqd[i]:
+            return False
+    for i in range(mode.shape[0]):
+        if mode[i] != cw.gmode[i]:
+            return False
+    return True
+
+
+@nb.njit(**_JIT)
+def _cache_store(cw, q, qd, mode, g, d):
+    for i in range(q.shape[0]):
+        cw.gq[i] = q[i]
+        cw.gqd[i] = qd[i]
+    for i in range(mode.shape[0]):
+        cw.gmode[i] = mode[i]
+    for c in range(g.shape[0]):
+        cw.gcache[c] = g[c]
+        cw.dcache[c] = d[c]
+    cw.gvalid[0] = 1
+
+
+@nb.njit(**_JIT)
 def _note_releases(ct0, ch0, mode, ev, evn, t):
     """Record the contact points an impact released (their impulse would have pulled)."""
     if ct0 == 1 and mode[M_CT] == 0:
@@ -1064,7 +1096,14 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             k1q[i] = qd[i]
             k1v[i] = cw.qdd[i]
         _stage_powers(kt, qd, tau, cw.forces, p1)
-        _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos)
+        # the event functions at the start state: the end of the last step's when nothing
+        # changed since (same q, q_dot and mode, compared exactly), else computed
+        if _cache_hit(cw, q0, v0, mode):
+            for c in range(N_EVCAND):
+                g0[c] = cw.gcache[c]
+                d0[c] = cw.dcache[c]
+        else:
+            _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos)
         h = remaining
         if not _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
             return R_SINGULAR, t
@@ -1102,6 +1141,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             for c in range(5):
                 books[c] += pw[c]
             t += h
+            _cache_store(cw, q, qd, mode, g1, d1)
             continue
         # locate the event: refine the fraction by re-integrating from the step start
         he = bfrac * h

@@ -1,0 +1,44 @@
+# ROS 2 parameters of the vla_biped node graph (rcl params-file format).
+#   ros2 launch vla_biped walk.launch.py                 (uses this file)
+#   ros2 run vla_biped plant --ros-args --params-file config/params.yaml
+#   biped walk                                           (the embedded runtime reads it too)
+# Every value here equals the node's declared default; the controller's gains and the
+# model-card open choices default to config/model.yaml (see docs/topics.md).
+/**:
+  ros__parameters:
+    use_sim_time: true
+    config: ''                 # model file ('' = the package's config/model.yaml)
+    control_period: 0.0002     # [s] controller period, a multiple of the sampling time (ZOH)
+
+plant:
+  ros__parameters:
+    duration_s: 30.0           # [s] simulated time of the run
+    command_timeout_s: 1.0     # [s] wall clock to wait for a command at a control instant
+    timeout_policy: zero       # zero | hold: torque applied when the command is late
+    max_missed_commands: 10    # consecutive timeouts that end the run (controller lost)
+    startup_timeout_s: 30.0    # [s] rclpy: wait this long for controller and vision at t = 0
+    tf_decimation: 50          # /tf every 50 periods (100 Hz)
+    contact_decimation: 1      # /contact/* every period (full rate)
+    energy_decimation: 50      # /energy every 50 periods (100 Hz), and at the end
+
+controller:
+  ros__parameters:
+    case: 4                    # paper case 1-5 (0 = explicit gains kpz and d)
+    kpz: -1.0                  # [N/m] Visual Lifting gain Kp_z (-1 = the case's)
+    d: -1.0                    # feedforward gain D (-1 = the case's)
+    head_source: vision        # vision (/head_pose) | state (ignore the measurement)
+
+vision:
+  ros__parameters:
+    mode: ideal                # ideal: the true head pose (the paper's assumption)
+
+robot_state_publisher:
+  ros__parameters:
+    publish_frequency: 100.0   # [Hz] of simulated time, as the plant's /tf
+
+recorder:
+  ros__parameters:
+    bag_path: ''               # '' = vla_biped_<date>-<time> in the current directory
+    compression: zstd          # per MCAP chunk: zstd | lz4 | none
+    chunk_size: 1048576        # [bytes] a SIGKILL loses at most one chunk
+    flush_interval_s: 1.0      # [s] simulated: end a chunk at least this often
