@@ -18,7 +18,7 @@ plant:
     max_missed_commands: 10    # consecutive timeouts that end the run (controller lost)
     startup_timeout_s: 30.0    # [s] rclpy: wait this long for controller and vision at t = 0
     tf_decimation: 50          # /tf every 50 periods (100 Hz)
-    contact_decimation: 1      # /contact/* every period (full rate)
+    contact_decimation: 10     # /contact/* every 10 periods (500 Hz)
     energy_decimation: 50      # /energy every 50 periods (100 Hz), and at the end
 
 controller:

@@ -151,7 +151,7 @@ class PlantNode(NodeBase):
         self.max_missed = _positive_int(self, 'max_missed_commands', 10)
         self.startup_timeout_s = par('startup_timeout_s', 30.0).value
         self.tf_dec = _positive_int(self, 'tf_decimation', 50)
-        self.contact_dec = _positive_int(self, 'contact_decimation', 1)
+        self.contact_dec = _positive_int(self, 'contact_decimation', 10)
         self.energy_dec = _positive_int(self, 'energy_decimation', 50)
 
         self.wire = Wire(self.runtime)

@@ -53,6 +53,7 @@ class Wire:
         if runtime not in (EMBEDDED, RCLPY):
             raise ValueError(f'unknown runtime {runtime!r}')
         self.runtime = runtime
+        self._hcache = {}
         if runtime == EMBEDDED:
             t = M.typestore().types
             self._Time = t['builtin_interfaces/msg/Time']
@@ -91,7 +92,13 @@ class Wire:
 
     def header(self, ns: int, frame_id: str):
         if self.runtime == EMBEDDED:
-            return self._Header(stamp=self.time(ns), frame_id=frame_id)
+            # messages are never mutated once built: one header per (stamp, frame) is shared
+            hit = self._hcache.get(frame_id)
+            if hit is not None and hit[0] == ns:
+                return hit[1]
+            h = self._Header(stamp=self.time(ns), frame_id=frame_id)
+            self._hcache[frame_id] = (ns, h)
+            return h
         sec, nsec = _split_ns(ns)
         return self._make('std_msgs/msg/Header', stamp={'sec': sec, 'nanosec': nsec},
                           frame_id=frame_id)
