@@ -42,6 +42,10 @@ setup(
     entry_points={
         'console_scripts': [
             'biped = biped_sim.cli:main',
+            'plant = biped_sim.nodes.plant_node:main',
+            'vision = biped_sim.nodes.vision_node:main',
+            'controller = biped_sim.nodes.controller_node:main',
+            'recorder = biped_sim.nodes.recorder_node:main',
         ],
     },
 )

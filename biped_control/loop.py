@@ -27,10 +27,12 @@ from .compiled import I_REF, P_OFF, combined_torque_k, pack_params, reference_k,
 from .params import ControlParams
 
 # log columns (one row per sampling period, at the start of the period)
-(L_T, L_Q8, L_QD8, L_HEADZ, L_WAISTZ, L_PIN, L_PABS, L_PPOS, L_MODE, L_SIDE, L_PELVY, L_HEADY) = range(12)
-L_LEN = 12
+(L_T, L_Q8, L_QD8, L_HEADZ, L_WAISTZ, L_PIN, L_PABS, L_PPOS, L_MODE, L_SIDE, L_PELVY, L_HEADY, L_PIVTOE,
+ L_ROOT) = range(14)
+L_Q = L_ROOT + 3          # the tree coordinates q[0..17] (for stick figures and replay)
+L_LEN = L_Q + 18
 LOG_NAMES = ("t", "q8", "q8_dot", "head_z", "waist_z", "power", "power_abs", "power_pos", "mode", "support_right",
-             "pelvis_y", "head_y")
+             "pelvis_y", "head_y", "pivot_toe", "root_x", "root_y", "root_z") + tuple(f"q{i}" for i in range(18))
 SUPPORT_CONTACT = ("flat", "toe", "heel")
 FREE_CONTACT = ("air", "toe", "heel", "flat")
 
@@ -128,6 +130,11 @@ def log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_r
     log[i, L_PPOS] = ppos
     log[i, L_MODE] = mode_code(mode, geo.pivot_is_toe)
     log[i, L_SIDE] = 1.0 if support_right else 0.0
+    log[i, L_PIVTOE] = 1.0 if geo.pivot_is_toe else 0.0
+    for r in range(3):
+        log[i, L_ROOT + r] = W_p_root[r]
+    for j in range(n):
+        log[i, L_Q + j] = q[j]
     log_n[0] = i + 1
 
 

@@ -109,7 +109,51 @@ def steps(step_rows, path):
     plt.close(fig)
 
 
-def write_run_plots(out: Path, log, step_rows, *, split_t=None) -> list[str]:
+SEGMENTS = (("left_toe", "left_heel"), ("left_heel", "left_ankle"), ("left_ankle", "left_toe"),
+            ("right_toe", "right_heel"), ("right_heel", "right_ankle"), ("right_ankle", "right_toe"))
+
+
+def stick_strip(log, path, *, model, n_frames: int = 16):
+    """A strip of stick figures (side view, y-z) at evenly spaced times of the run."""
+    from biped_sim.kinematics import forward_kinematics, point_position
+    from biped_sim.tree import Root
+
+    from .loop import L_PIVTOE, L_Q, L_ROOT, L_SIDE
+    plt = _plt()
+    idx = np.linspace(0, len(log) - 1, n_frames).astype(int)
+    fig, ax = plt.subplots(figsize=(min(2 + 1.0 * n_frames, 24), 3.2))
+    span = []
+    for k, i in enumerate(idx):
+        row = log[i]
+        root = Root("right" if row[L_SIDE] > 0.5 else "left", "toe" if row[L_PIVTOE] > 0.5 else "heel")
+        tree = model.tree(root)
+        q = row[L_Q:L_Q + 18]
+        W_root = row[L_ROOT:L_ROOT + 3]
+        fr = forward_kinematics(tree, q=q, W_p_root=W_root)
+        shift = 0.7 * k  # a strip: frame k drawn 0.7 m further right than its true y
+        col = plt.cm.viridis(k / max(1, n_frames - 1))
+        for i_b in range(2, tree.n):
+            p = tree.parent[i_b]
+            a, b = fr.W_p[p], fr.W_p[i_b]
+            ax.plot([a[1] + shift, b[1] + shift], [a[2], b[2]], color=col, lw=1.2)
+        head = point_position(tree, q=q, point="head_top", frames=fr)
+        for seg in SEGMENTS:
+            a = point_position(tree, q=q, point=seg[0], frames=fr)
+            b = point_position(tree, q=q, point=seg[1], frames=fr)
+            ax.plot([a[1] + shift, b[1] + shift], [a[2], b[2]], color=col, lw=1.0)
+        ax.plot([fr.W_p[17][1] + shift, head[1] + shift], [fr.W_p[17][2], head[2]], color=col, lw=2.5)
+        span.append(head[1])
+        ax.text(head[1] + shift, head[2] + 0.05, f"{row[0] * 1e-9:.1f}s", fontsize=6, ha="center", color=col)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("y (forward) [m], frame k shifted by 0.7 k m")
+    ax.set_ylabel("z [m]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_run_plots(out: Path, log, step_rows, *, split_t=None, model=None) -> list[str]:
     out = Path(out)
     files = []
     if len(log) == 0:
@@ -123,4 +167,7 @@ def write_run_plots(out: Path, log, step_rows, *, split_t=None) -> list[str]:
     if step_rows:
         steps(step_rows, out / "steps.png")
         files.append("steps.png")
+    if model is not None:
+        stick_strip(log, out / "stick_figures.png", model=model)
+        files.append("stick_figures.png")
     return files

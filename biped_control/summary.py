@@ -62,7 +62,7 @@ def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, dura
         "input_energy_j": b.input,
         "initial_mechanical_energy_j": plant.E_Q0,
         "mechanical_energy_j": E_Q,
-        "energy_utilization": E_Q / b.input if b.input != 0 else None,
+        "energy_utilization": E_Q / b.input if abs(b.input) > 1e-6 else None,
         "average_power_signed_w": b.input / T if T > 0 else 0.0,
         "average_power_abs_w": float(np.mean(log[:, L_PABS])) if len(log) else 0.0,
         "average_power_positive_w": float(np.mean(log[:, L_PPOS])) if len(log) else 0.0,

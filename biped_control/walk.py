@@ -111,7 +111,7 @@ def write_outputs(out: Path, summary: dict, res: LoopResult, *, plots_on: bool =
             w.writerow([e.t_ns, e.kind, e.side, e.detail])
     files = ["summary.json", "gait_timeline.txt", "steps.csv", "events.csv"]
     if plots_on:
-        files += plots.write_run_plots(out, res.log, rows, split_t=split)
+        files += plots.write_run_plots(out, res.log, rows, split_t=split, model=res.plant.model)
     return files
 
 

@@ -103,6 +103,7 @@ class Topic:
     rate_param: str           # the plant/rsp parameter that sets a decimated rate, or ''
     qos: QosProfile
     description: str
+    rate_default: int = 0     # default decimation (periods) of a decimated topic
 
     @property
     def rate_text(self) -> str:
@@ -112,8 +113,9 @@ class Topic:
             'change': 'on change (and at start)',
             'event': 'per event',
             'once': 'once, at start',
-            'decimated': f'every `{self.rate_param}` steps',
-        }[self.rate] if self.rate != 'decimated' or self.rate_param else self.rate
+            'decimated': f'every `{self.rate_param}` periods (default {self.rate_default}: '
+                         f'{5000 / max(self.rate_default, 1):g} Hz)',
+        }[self.rate]
 
     @property
     def qos_text(self) -> str:
@@ -154,7 +156,7 @@ TOPICS: Tuple[Topic, ...] = (
     Topic('/tf', 'tf2_msgs/msg/TFMessage', ('plant', 'robot_state_publisher'), (),
           'decimated', 'tf_decimation', _R100,
           'world -> pelvis (plant: the floating base) and the link transforms of the URDF '
-          '(robot_state_publisher), for viewers'),
+          '(robot_state_publisher, `publish_frequency`), for viewers', 50),
     Topic('/tf_static', 'tf2_msgs/msg/TFMessage', ('robot_state_publisher',), (), 'once', '',
           _LATCH, 'fixed URDF joints (the point frames: toes, heels, head points)'),
     Topic('/robot_description', 'std_msgs/msg/String', ('robot_state_publisher',), (), 'once',
@@ -182,14 +184,14 @@ TOPICS: Tuple[Topic, ...] = (
     Topic('/contact/left_foot', 'geometry_msgs/msg/WrenchStamped', ('plant',), (),
           'decimated', 'contact_decimation', _R10,
           'ground reaction force on the left foot [N], world axes (torque not modelled: 0), '
-          'as solved at the start of the period stamped'),
+          'as solved at the start of the period stamped', 10),
     Topic('/contact/right_foot', 'geometry_msgs/msg/WrenchStamped', ('plant',), (),
           'decimated', 'contact_decimation', _R10,
-          'ground reaction force on the right foot [N], world axes (as /contact/left_foot)'),
+          'ground reaction force on the right foot [N], world axes (as /contact/left_foot)', 10),
     Topic('/energy', 'std_msgs/msg/Float64MultiArray', ('plant',), (), 'decimated',
           'energy_decimation', _R10,
           'energy books at t_k [J] (ENERGY_FIELDS, one labelled dim each) and always at the '
-          'end of the run'),
+          'end of the run', 50),
 )
 
 TOPIC_BY_NAME: Dict[str, Topic] = {t.name: t for t in TOPICS}
@@ -231,6 +233,10 @@ def parse_frame(frame_id: str) -> Tuple[str, str]:
 # ---------------------------------------------------------------------------- docs
 
 
+def _cell(text: str) -> str:
+    return text.replace('|', '\\|')
+
+
 def markdown() -> str:
     """The text of ``docs/topics.md`` (generated; a test keeps the file in sync)."""
     out = ['# Topics of the node graph', '',
@@ -251,7 +257,7 @@ def markdown() -> str:
         subs = ', '.join(t.subscribers) if t.subscribers and t.subscribers != ('*',) \
             else ('every node' if t.subscribers == ('*',) else '(recorder, viewers)')
         out.append(f'| `{t.name}` | `{t.type}` | {", ".join(t.publishers)} | {subs} | '
-                   f'{t.rate_text} | {t.qos_text} | {t.description} |')
+                   f'{t.rate_text} | {t.qos_text} | {_cell(t.description)} |')
     out += ['', 'Every topic is recorded (the recorder subscribes to all of them).', '',
             '## Layouts', '',
             f'* `/joint_states` and `/effort_controller/commands` joint order: '
