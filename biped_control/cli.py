@@ -62,6 +62,8 @@ def _walk_args(p):
     p.add_argument("--duration", type=float, help="simulated seconds (default 30)")
     p.add_argument("--out", default="runs/walk", help="output directory (default runs/walk)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-bag", action="store_true",
+                   help="run the in-process loop (same results, faster) instead of the node graph with its bag")
 
 
 def _fail(msg: str) -> int:
@@ -80,11 +82,19 @@ def cmd_walk(args) -> int:
     print(f"walking: case {spec.case if spec.case is not None else '-'}, {spec.duration_s:g} s -> {out}",
           file=sys.stderr)
     with _StopFlag() as flag:
-        summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
-                                stop_requested=lambda: flag.stop)
+        if args.no_bag:
+            summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
+                                    stop_requested=lambda: flag.stop)
+        else:
+            # the ROS 2 node graph on the embedded runtime, every topic recorded to out/bag
+            from biped_sim.nodes.graph import walk_graph
+            summary, res = walk_graph(spec, cfg=cfg, out_dir=out, progress=progress_printer(spec.duration_s),
+                                      stop_requested=lambda: flag.stop, handle_signals=False)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     files = write_outputs(out, summary, res, plots_on=not args.no_plots)
+    if getattr(res, "bag", None):
+        files.append(f"bag ({res.bag})")
     print(one_line(summary))
     print(f"wrote {', '.join(files)} in {out}", file=sys.stderr)
     return 0
@@ -172,7 +182,7 @@ def _run_args(p):
 
 @command("run", "the main job: the paper's case 4 walk for 30 s with its full report", _run_args)
 def cmd_run(args) -> int:
-    args.case, args.kpz, args.d, args.no_plots = 4, None, None, False
+    args.case, args.kpz, args.d, args.no_plots, args.no_bag = 4, None, None, False, False
     return cmd_walk(args)
 
 

@@ -225,7 +225,21 @@ class ClosedLoop:
             if n <= 0:
                 break
             if pl._pending_exchange:
-                n = 1
+                # a deferred exchange (min_step_time) is checked by Plant.finish_step at the
+                # end of every step: step one period at a time through it, like Plant.step
+                tau = np.zeros(18)
+                combined_torque_k(pl.kt, pl.q, pl.W_p_root, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4],
+                                  pl.root.side == "right", pl._mode[C.M_CT] == 0 and pl._mode[C.M_CH] == 0,
+                                  self.p, self.iv, np.int64(self.head_body), self.head_off, self.ref_off, pl.ws,
+                                  self._WR, self._Wp, self._row, tau)
+                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl._mode, pl.W_p_root, np.int64(self.head_body),
+                         self.head_off, pl.root.side == "right", np.int64(pl.t_ns), self._WR, self._Wp, self.log,
+                         self._log_n)
+                pl.step(tau=tau)
+                self._refresh_tree()
+                if progress is not None:
+                    progress(pl.t_ns)
+                continue
             code, k, used = run_chunk(
                 pl.kt, pl.geo, pl.q, pl.qd, pl._mode, pl._fs, pl.W_p_root, self.ctl, self.p, self.iv,
                 np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
@@ -239,10 +253,8 @@ class ClosedLoop:
                 self._refresh_tree()
             else:
                 pl._sync_books()
-                pl._last_finite = (pl.q.copy(), pl.qd.copy())
-            if pl._pending_exchange and pl.fallen is None and pl._exchange_allowed(pl.t_ns):
-                pl._exchange(pl.t_ns, reason="stick")
-                self._refresh_tree()
+            pl._last_finite = (pl.q.copy(), pl.qd.copy())
+
             if progress is not None:
                 progress(pl.t_ns)
         pl._sync_books()

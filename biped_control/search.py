@@ -136,7 +136,9 @@ def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float) -> dict:
 
 
 def case_score(r: dict, horizon_s: float) -> float:
-    """In [0, 4]: survival + stepping + progress + posture, each in [0, 1].
+    """In [0, 4]: 0.5 survival + 1.5 stepping + 1.5 progress + 0.5 posture, each term in
+    [0, 1] and the last three weighted by survival, so that standing still on one leg
+    (the model card's first failure) scores at most 1 and walking forward scores more.
 
     survival: fraction of the horizon before a fall; stepping: forward steps (support
     exchanges that put the new support at least 5 cm ahead), up to one per 0.6 s; progress: forward progress up to 0.2 m/s of the
@@ -147,7 +149,7 @@ def case_score(r: dict, horizon_s: float) -> float:
     stepping = min(r.get("forward_steps", 0) / (horizon_s / 0.6), 1.0)
     prog = min(max(r["progress_m"], 0.0) / (0.2 * horizon_s), 1.0)
     posture = min(max(r["head_above_waist_m"], 0.0) / 0.5, 1.0)
-    return surv + stepping * surv + prog * surv + posture * surv
+    return 0.5 * surv + 1.5 * stepping * surv + 1.5 * prog * surv + 0.5 * posture * surv
 
 
 def _evaluate(job):

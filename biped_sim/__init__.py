@@ -18,8 +18,10 @@ def _numba_cache_dir() -> str:
         d = root / pkg
         if d.is_dir():
             for f in sorted(d.rglob("*.py")):
-                h.update(f.name.encode())
-                h.update(f.read_bytes())
+                text = f.read_bytes()
+                if b"numba" in text:          # only modules with compiled code matter
+                    h.update(f.name.encode())
+                    h.update(text)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "vla_biped"
     return str(base / f"numba-{h.hexdigest()[:16]}")
 

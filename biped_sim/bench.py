@@ -168,3 +168,22 @@ def _walk(model: Model, quick: bool) -> dict:
     return {"walk_real_time_factor": round(s["real_time_factor"], 3),
             "walk_simulated_s": round(s["simulated_time_s"], 3), "walk_fell": s["fell"],
             "sweep_wall_s": round(sweep_wall, 3), "sweep_duration_s": dur}
+
+
+@figure("vision")
+def _vision(model: Model, quick: bool) -> dict:
+    """One camera head-pose estimate (16 target points, 0.5 px noise, warm start)."""
+    try:
+        from biped_vision.estimator import time_estimate_us
+    except ImportError:
+        return {"vision_estimate_us": None}
+    us = time_estimate_us(500 if quick else 2000)
+    # at a 100 Hz frame rate one estimate per 50 sampling periods: its share of a step
+    return {"vision_estimate_us": round(us, 3), "vision_us_per_step_at_100hz": round(us / 50, 3)}
+
+
+@figure("graph")
+def _graph(model: Model, quick: bool) -> dict:
+    """The full node graph with recording on the embedded runtime, next to the in-process loop."""
+    from .nodes.graph import graph_bench
+    return graph_bench(model, quick)

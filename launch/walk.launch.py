@@ -38,11 +38,14 @@ def generate_launch_description():
     sim_time = {'use_sim_time': True}
 
     plant = Node(package=PACKAGE, executable='plant', name='plant', output='screen',
-                 parameters=[params_file, sim_time, {'duration_s': ParameterValue(duration, value_type=float)}])
+                 parameters=[params_file, sim_time,
+                             {'duration_s': ParameterValue(duration, value_type=float)}])
     vision = Node(package=PACKAGE, executable='vision', name='vision', output='screen',
                   parameters=[params_file, sim_time])
     controller = Node(package=PACKAGE, executable='controller', name='controller',
-                      output='screen', parameters=[params_file, sim_time, {'case': ParameterValue(case, value_type=int)}])
+                      output='screen',
+                      parameters=[params_file, sim_time,
+                                  {'case': ParameterValue(case, value_type=int)}])
     robot_state_publisher = Node(
         package='robot_state_publisher', executable='robot_state_publisher',
         name='robot_state_publisher', output='screen',

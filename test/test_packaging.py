@@ -147,6 +147,11 @@ def test_colcon_build_installs_ament_python_package(tmp_path):
     script = prefix / 'lib' / PKG / 'biped'
     assert script.is_file(), sorted(str(p.relative_to(prefix)) for p in prefix.rglob('*'))
     assert os.access(script, os.X_OK)
+    for node in ('plant', 'vision', 'controller', 'recorder'):     # `ros2 run vla_biped <node>`
+        exe = prefix / 'lib' / PKG / node
+        assert exe.is_file() and os.access(exe, os.X_OK), node
+    assert (prefix / 'share' / PKG / 'config' / 'params.yaml').is_file()
+    assert (prefix / 'share' / PKG / 'launch' / 'walk.launch.py').is_file()
     text = script.read_text()
     assert text.startswith('#!') and 'python' in text.splitlines()[0], text[:200]
     share = prefix / 'share'

@@ -7,6 +7,7 @@ what ``biped walk`` runs), with the same topics, types and QoS.
 
 Modules: ``topics`` (the topic table, as data; ``docs/topics.md`` is generated from it),
 ``plant_node``, ``vision_node``, ``controller_node``, ``recorder_node`` (the nodes and their
-``main()`` entry points), ``graph`` (the embedded graph runner :func:`~biped_sim.nodes.graph.run_graph`
-and a robot_state_publisher stand-in), ``wire`` (fast message building and CDR).
+``main()`` entry points), ``graph`` (the embedded graph runner
+:func:`~biped_sim.nodes.graph.run_graph` and a robot_state_publisher stand-in), ``wire``
+(fast message building and CDR).
 """

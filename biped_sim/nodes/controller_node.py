@@ -113,6 +113,7 @@ class ControllerNode(NodeBase):
         self._q = np.zeros(n)
         self.ctl = np.zeros(4)          # [t2 [s], W_start (3)], as ClosedLoop.ctl
         self._trees: Dict[Root, _Tree] = {}
+        self._by_frame: Dict[str, _Tree] = {}
         self._cur: Optional[_Tree] = None
         self._initialized = False
         self._js = self._sup = self._head = None
@@ -262,8 +263,11 @@ class ControllerNode(NodeBase):
         self._command(t, js, sup, head)
 
     def _command(self, t: int, js, sup, head):
-        side, pivot = T.parse_frame(sup.header.frame_id)
-        tr = self._tree(side, pivot)
+        frame = sup.header.frame_id
+        tr = self._by_frame.get(frame)
+        if tr is None:
+            tr = self._by_frame[frame] = self._tree(*T.parse_frame(frame))
+        side = tr.root.side
         spos = sup.position
         q = self._state_q(tr, js.position, spos)
         W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)

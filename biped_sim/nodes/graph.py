@@ -1,8 +1,10 @@
 """The node graph on the embedded runtime: what ``biped walk`` runs where ROS 2 is absent.
 
 :func:`run_graph` builds one :class:`~biped_sim.ros.runtime.EmbeddedContext` holding the
-nodes of the launch file -- ``recorder`` (the bag), ``robot_state_publisher`` (a stand-in of
-the ROS 2 package, :class:`RobotStatePublisher`), ``vision``, ``controller``, ``plant`` --
+nodes of the launch file -- ``robot_state_publisher`` (a stand-in of the ROS 2 package,
+:class:`RobotStatePublisher`), ``vision``, ``controller``, ``plant`` and ``recorder`` (the
+bag; it taps every publication, so it sees each message with the sim time of its
+publication and none can be dropped by a queue) --
 and spins it until the plant ends the run.  Everything is single-threaded and driven by
 message flow (lockstep), so a run is reproducible bit for bit, and with the controller
 acting every sampling period it gives exactly the results of the in-process loop
@@ -203,7 +205,8 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
               record: bool = True, *, case=None, duration_s: Optional[float] = None,
               progress: Optional[Callable[[int], None]] = None,
               stop_requested: Optional[Callable[[], bool]] = None,
-              params_file=None, ros_args: Optional[List[str]] = None, control_period_s: Optional[float] = None,
+              params_file=None, ros_args: Optional[List[str]] = None,
+              control_period_s: Optional[float] = None,
               plant_parameters: Optional[dict] = None, node_classes: Optional[dict] = None,
               handle_signals: bool = True, keep_torques: bool = False,
               bag_name: str = BAG_NAME):
@@ -213,12 +216,15 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
     ``params`` become the controller node's parameters (they win over any file or rule);
     ``params_file``: a ROS 2 params file for every other parameter (default: the package's
     ``config/params.yaml``, as the launch file; ``False``: none, the declared defaults);
-    ``ros_args``: more global arguments (``['--ros-args', '-p', 'plant:tf_decimation:=10']``); ``control_period_s``: the controller's period (default: the
-    sampling time); ``plant_parameters``: overrides for the plant node;
+    ``ros_args``: more global arguments (``['--ros-args', '-p', 'plant:tf_decimation:=10']``);
+    ``control_period_s``: the controller's period (default: the sampling time);
+    ``plant_parameters``: overrides for the plant node;
     ``node_classes``: replace node classes by name (fault injection in tests);
     ``record``: write the bag ``out_dir/bag_name``; ``keep_torques``: the torque of every
-    period in ``result.torques`` (tree order).  ``summary`` is ``summarize``'s dict (plus
-    ``notes`` when the run was interrupted or commands timed out).
+    period in ``result.torques`` (tree order); ``handle_signals``: SIGINT/SIGTERM end the
+    run gracefully (pass False when the caller's own handler feeds ``stop_requested``; a
+    KeyboardInterrupt is also caught).  ``summary`` is ``summarize``'s dict (plus ``notes``
+    when the run was interrupted or commands timed out); the wall time is that of the loop.
     """
     duration_ns = int(duration_ns)
     duration_s = duration_ns / 1e9 if duration_s is None else duration_s
@@ -246,10 +252,6 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
     rec = None
     wall = 0.0
     try:
-        if record:
-            rec = nodes['recorder'] = classes['recorder'](
-                context=ctx, parameter_overrides={'bag_path': str(bag_path)},
-                custom_data={'vla_biped.case': str(case), 'vla_biped.duration_s': repr(duration_s)})
         rsp = nodes['robot_state_publisher'] = classes['robot_state_publisher'](
             context=ctx, parameter_overrides={'robot_description': urdf_string(model)})
         nodes['vision'] = classes['vision'](context=ctx)
@@ -258,6 +260,11 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
         plant = nodes['plant'] = classes['plant'](context=ctx, model=model,
                                                   keep_torques=keep_torques,
                                                   parameter_overrides=plant_ov)
+        if record:   # last: a bad parameter of another node leaves no empty bag behind
+            rec = nodes['recorder'] = classes['recorder'](
+                context=ctx, parameter_overrides={'bag_path': str(bag_path)},
+                custom_data={'vla_biped.case': str(case),
+                             'vla_biped.duration_s': repr(duration_s)})
         node_names = ctx.node_names()
         topic_list = ctx.topic_list()
         dt = plant.dt_ns
@@ -278,7 +285,8 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
                         if plant.waiting:
                             plant.command_timeout(0.0)   # idle graph: it can never come
                         elif not plant.finished:
-                            raise RosRuntimeError(f'the node graph stalled at t = {plant.t_ns} ns')
+                            raise RosRuntimeError(
+                                f'the node graph stalled at t = {plant.t_ns} ns')
                     if progress is not None and plant.t_ns >= next_progress:
                         next_progress = (plant.t_ns // (5000 * dt) + 1) * 5000 * dt
                         progress(plant.t_ns)
@@ -347,5 +355,25 @@ def graph_real_time_factor(model: Model, duration_s: float = 2.0, *, case: int =
     return sim / res.wall_time_s if res.wall_time_s > 0 else math.inf
 
 
-__all__ = ['run_graph', 'walk_graph', 'graph_real_time_factor', 'GraphResult',
+def graph_bench(model: Model, quick: bool = False, *, case: int = 4) -> dict:
+    """``biped bench`` figures of the node graph: its real-time factor with recording and,
+    on the same case and duration, the in-process loop's, for comparison."""
+    from biped_control.loop import ClosedLoop
+
+    dur = 2.0 if quick else 10.0
+    params = control_params(model.config, case=case)
+    graph_real_time_factor(model, 0.02, case=case)            # load the compiled code
+    rtf = graph_real_time_factor(model, dur, case=case, params=params)
+    ClosedLoop(model, params, duration_ns=20_000_000).run()
+    loop = ClosedLoop(model, params, duration_ns=int(round(dur * 1e9)))
+    t0 = time.perf_counter()
+    res = loop.run()
+    wall = time.perf_counter() - t0
+    sim = res.plant.t_ns * 1e-9
+    return {'graph_real_time_factor': round(rtf, 3), 'graph_simulated_s': round(sim, 4),
+            'graph_in_process_real_time_factor': round(sim / wall, 3) if wall > 0 else None,
+            'graph_duration_s': dur}
+
+
+__all__ = ['run_graph', 'walk_graph', 'graph_real_time_factor', 'graph_bench', 'GraphResult',
            'RobotStatePublisher', 'parse_urdf_joints', 'BAG_NAME']

@@ -207,10 +207,16 @@ class PlantNode(NodeBase):
         return self.log[: int(self._log_n[0])].copy()
 
     def _info(self, tree) -> TreeInfo:
+        if tree is self._info_tree:
+            return self._info_last
         info = self._trees.get(tree.root)
         if info is None:
             info = self._trees[tree.root] = TreeInfo.of(tree, self.psi_point)
+        self._info_tree, self._info_last = tree, info
         return info
+
+    _info_tree = None
+    _info_last = None
 
     def _frames(self):
         """World frames (root at the origin) of the current state, computed once per state."""

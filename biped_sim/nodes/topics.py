@@ -27,7 +27,7 @@ from biped_sim.ros.qos import QosProfile
 # ----------------------------------------------------------------------------- names
 
 #: Nodes of the graph (embedded runtime and launch file alike), in creation order.
-NODES: Tuple[str, ...] = ('recorder', 'robot_state_publisher', 'vision', 'controller', 'plant')
+NODES: Tuple[str, ...] = ('robot_state_publisher', 'vision', 'controller', 'plant', 'recorder')
 
 #: What each node is (for the README table).
 NODE_ROLES: Dict[str, str] = {

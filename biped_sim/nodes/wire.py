@@ -40,7 +40,9 @@ def _split_ns(ns: int):
 
 
 def _f64(a) -> np.ndarray:
-    return np.array(a, dtype=np.float64)
+    # taken by reference when already a float64 array: callers pass fresh arrays and never
+    # mutate them afterwards (messages are shared by reference, as ROS 2 intra-process)
+    return np.asarray(a, dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------- builders
@@ -122,7 +124,7 @@ class Wire:
 
     def joint_state(self, ns: int, frame_id: str, names: Sequence[str], position, velocity,
                     effort=()):
-        """``names`` must not be mutated afterwards (messages are shared by reference)."""
+        """``names`` and the arrays are taken by reference: do not mutate them afterwards."""
         if self.runtime == EMBEDDED:
             return self._JointState(header=self.header(ns, frame_id), name=names,
                                     position=_f64(position), velocity=_f64(velocity),
