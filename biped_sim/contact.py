@@ -81,7 +81,7 @@ Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_t
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
                         "fall_head_z need_airborne clearance stop_k stop_c")
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid")
+                            "gcache dcache gq gqd gmode gvalid adv advi")
 
 
 def cworkspace(n: int) -> CWork:
@@ -91,7 +91,9 @@ def cworkspace(n: int) -> CWork:
                  sol=z(MAX_ROWS + 1), phi=z(MAX_ROWS), rows_kind=np.zeros(MAX_ROWS, dtype=np.int64),
                  rows_pt=np.zeros(MAX_ROWS, dtype=np.int64), qdd=z(n), forces=z(F_LEN), W_vpt=z((2, 3)),
                  gcache=z(N_EVCAND), dcache=z(N_EVCAND), gq=z(n), gqd=z(n),
-                 gmode=np.zeros(MODE_LEN, dtype=np.int64), gvalid=np.zeros(1, dtype=np.int64))
+                 gmode=np.zeros(MODE_LEN, dtype=np.int64), gvalid=np.zeros(1, dtype=np.int64),
+                 # scratch rows of advance()/helpers, so that a step allocates nothing
+                 adv=z((32, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- kinematics helpers
@@ -131,8 +133,9 @@ def point_jac_row(kt, WR, Wp, b, off, comp, row):
     n = kt.mass.shape[0]
     for j in range(n):
         row[j] = 0.0
-    P = np.empty(3)
-    point_world(WR, Wp, b, off, P)
+    P0 = Wp[b, 0] + WR[b, 0, 0] * off[0] + WR[b, 0, 1] * off[1] + WR[b, 0, 2] * off[2]
+    P1 = Wp[b, 1] + WR[b, 1, 0] * off[0] + WR[b, 1, 1] * off[1] + WR[b, 1, 2] * off[2]
+    P2 = Wp[b, 2] + WR[b, 2, 0] * off[0] + WR[b, 2, 1] * off[1] + WR[b, 2, 2] * off[2]
     j = b
     while j >= 0:
         p = kt.parent[j]
@@ -150,7 +153,7 @@ def point_jac_row(kt, WR, Wp, b, off, comp, row):
             v = (w0, w1, w2)
             row[j] = v[comp]
         else:
-            d0, d1, d2 = P[0] - Wp[j, 0], P[1] - Wp[j, 1], P[2] - Wp[j, 2]
+            d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
             c0 = w1 * d2 - w2 * d1
             c1 = w2 * d0 - w0 * d2
             c2 = w0 * d1 - w1 * d0
@@ -500,7 +503,7 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
 @nb.njit(**_JIT)
 def _point_vel(kt, cw, b, off, comp, qd):
     n = qd.shape[0]
-    row = np.empty(n)
+    row = cw.adv[28, :n]
     point_jac_row(kt, cw.WR, cw.Wp, b, off, comp, row)
     v = 0.0
     for j in range(n):
@@ -673,9 +676,9 @@ def _record(ev, evn, kind, arg, t):
 def _point_zv(kt, cw, b, off, qd, rootz, out):
     """(world z [m], z velocity [m/s], y velocity [m/s]) of a body point; frames in cw."""
     n = qd.shape[0]
-    P = np.empty(3)
+    P = cw.adv[27, :3]
     point_world(cw.WR, cw.Wp, b, off, P)
-    row = np.empty(n)
+    row = cw.adv[26, :n]
     point_jac_row(kt, cw.WR, cw.Wp, b, off, 2, row)
     vz = 0.0
     for j in range(n):
@@ -695,7 +698,7 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
     _joint_transforms(kt, q, ws.R, ws.ph)
     world_frames(kt, ws, cw.WR, cw.Wp)
     rootz = fs[FS_ROOTZ]
-    zv = np.empty(3)
+    zv = cw.adv[30, :3]
     for c in range(N_EVCAND):
         g[c] = np.inf
         gd[c] = 0.0
@@ -763,7 +766,7 @@ def _resting_and_pressing(kt, geo, q, qd, ws, cw, body, off, rootz):
     """True if a sole point not in contact lies on the floor (z, z_dot ~ 0) while the
     current accelerations (cw.qdd) would push it into the floor: the mode without
     that contact is inconsistent and the contact must be active."""
-    zv = np.empty(3)
+    zv = cw.adv[31, :3]
     _point_zv(kt, cw, body, off, qd, rootz, zv)
     if zv[0] > 1e-9 or zv[1] > 1e-9:
         return False
@@ -779,7 +782,7 @@ def _resting_and_pressing(kt, geo, q, qd, ws, cw, body, off, rootz):
 @nb.njit(**_JIT)
 def _point_acc(kt, geo, ws, cw, body, off, comp, qdd):
     n = qdd.shape[0]
-    row = np.empty(n)
+    row = cw.adv[29, :n]
     point_jac_row(kt, cw.WR, cw.Wp, body, off, comp, row)
     a = point_bias_acc(kt, ws, cw.WR, body, off, comp)
     for j in range(n):
@@ -966,7 +969,7 @@ def _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf,
     for i in range(n):
         kq[0, i] = k1q[i]
         kv[0, i] = k1v[i]
-    pws = np.zeros((4, 5))
+    pws = cw.adv[22:26, :5]
     for c in range(5):
         pws[0, c] = p1[c]
     cvec = (0.0, 0.5, 0.5, 1.0)
@@ -1055,23 +1058,16 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
     """
     n = q.shape[0]
     t = 0.0
-    q0 = np.empty(n)
-    v0 = np.empty(n)
-    k1q = np.empty(n)
-    k1v = np.empty(n)
-    p1 = np.zeros(5)
-    kq = np.empty((4, n))
-    kv = np.empty((4, n))
-    q1 = np.empty(n)
-    v1 = np.empty(n)
-    pw = np.zeros(5)
-    g0 = np.empty(N_EVCAND)
-    d0 = np.empty(N_EVCAND)
-    g1 = np.empty(N_EVCAND)
-    d1 = np.empty(N_EVCAND)
-    gp = np.empty(N_EVCAND)
-    gdp = np.empty(N_EVCAND)
-    ispos = np.empty(N_EVCAND, dtype=np.int64)
+    A = cw.adv
+    q0, v0, k1q, k1v = A[0, :n], A[1, :n], A[2, :n], A[3, :n]
+    p1 = A[4, :5]
+    kq = A[5:9, :n]
+    kv = A[9:13, :n]
+    q1, v1 = A[13, :n], A[14, :n]
+    pw = A[15, :5]
+    g0, d0, g1, d1 = A[16, :N_EVCAND], A[17, :N_EVCAND], A[18, :N_EVCAND], A[19, :N_EVCAND]
+    gp, gdp = A[20, :N_EVCAND], A[21, :N_EVCAND]
+    ispos = cw.advi
     for _event in range(16):
         remaining = dt - t
         if remaining <= 1e-15:

@@ -112,6 +112,7 @@ class ReadInfo:
     stopped_at_byte: Optional[int] = None   #: in the file named by ``stopped_in``
     stopped_in: Optional[str] = None
     last_log_time_ns: Optional[int] = None  #: the last message read before the stop
+    topics: List[str] = field(default_factory=list)   #: every topic with a channel in the bag
     counts: Dict[str, int] = field(default_factory=dict)
     types: Dict[str, str] = field(default_factory=dict)
     dropped_states: int = 0           #: full-rate states without their partner topic
@@ -333,7 +334,17 @@ def _js_layout(data) -> Tuple[List[str], List[Tuple[int, int, int]], int]:
 
 
 def _f64_block(buf8, D, off, count):
-    return _gather(buf8, D, off, 8 * count).view('<f8')
+    """(n, count) float64 at ``buf8[D + off:]``: gathered as float64 words (one view of the
+    buffer per alignment residue), 8 times fewer indices than bytes."""
+    A = D + off
+    out = np.empty((len(A), count))
+    res = A & 7
+    buf = buf8.base if isinstance(buf8.base, (bytes, bytearray, memoryview)) else buf8
+    for r in np.unique(res):
+        g = np.nonzero(res == r)[0] if len(res) > 1 else np.arange(len(res))
+        f = np.frombuffer(buf, '<f8', count=(len(buf8) - int(r)) // 8, offset=int(r))
+        out[g] = f[((A[g] - r) >> 3)[:, None] + np.arange(count)[None, :]]
+    return out
 
 
 def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: Tuple[str, ...],
@@ -618,13 +629,13 @@ class BagReader:
         return by
 
     # ------------------------------------------------------------------ batches
-    def _batch(self, buf, by: Dict[int, List[int]]):
+    def _batch(self, buf, by):
         buf8 = np.frombuffer(buf, np.uint8)
         rare = []
         for cid, offs in by.items():
             ch = self.channels.get(cid)
             if ch is None:
-                raise ValueError(f'message on unknown channel {cid}')
+                raise BagError(f'{self.path}: a message on channel {cid}, which no channel record defines')
             topic, typ, enc = ch
             O = np.asarray(offs, dtype=np.int64)
             self.read.counts[topic] = self.read.counts.get(topic, 0) + len(O)
@@ -836,19 +847,35 @@ class BagReader:
 
     # ------------------------------------------------------------------ files
     def _scan_file(self, f: Path, file_index: int):
+        """Walk the records of one MCAP file; True if its data section ended properly."""
         import zstandard
 
         dz = zstandard.ZstdDecompressor()
         size = f.stat().st_size
         done = False
         loose = bytearray()          # top-level (unchunked) message records
+        pending = None               # (pos, body) of a chunk waiting for its message indexes
+        indexes: List[bytes] = []
         t_prog = time.perf_counter()
+
+        def flush(with_indexes=True) -> bool:
+            nonlocal pending, indexes, loose
+            ok = True
+            if pending is not None:
+                ok = self._chunk(f, pending[0], pending[1], dz, indexes if with_indexes else [])
+            pending, indexes = None, []
+            if loose:
+                self._loose(loose)
+                loose = bytearray()
+            return ok
+
         with open(f, 'rb') as fh:
             fh.seek(8)
             pos = 8
             while True:
                 head = fh.read(9)
                 if len(head) < 9:
+                    flush(False)
                     if head:
                         self._stop(f, pos, f'the file ends inside a record header at byte {pos} of {size}')
                     else:
@@ -857,24 +884,29 @@ class BagReader:
                     break
                 op, ln = _U8Q(head, 0)
                 if pos + 9 + ln > size:
+                    flush(False)
                     kind = {6: 'chunk', 5: 'message'}.get(op, f'record (opcode 0x{op:02x})')
                     self._stop(f, pos, f'the file ends inside a {kind} at byte {pos} of {size} '
                                        f'(it needs {9 + ln} bytes, {size - pos} are there)')
                     break
+                if op == 0x07 and pending is not None:      # the message index of the last chunk
+                    indexes.append(fh.read(ln))
+                    pos += 9 + ln
+                    continue
                 if op == 0x05:
+                    if pending is not None and not flush():
+                        break
                     loose += head
                     loose += fh.read(ln)
                     if len(loose) > (1 << 20):
                         self._loose(loose)
                         loose = bytearray()
                 elif op in (0x06, 0x03, 0x04, 0x0C, 0x02, 0x0F):
-                    if loose:
-                        self._loose(loose)
-                        loose = bytearray()
+                    if not flush():
+                        break
                     body = fh.read(ln)
                     if op == 0x06:
-                        if not self._chunk(f, pos, body, dz):
-                            break
+                        pending = (pos, body)
                     elif op == 0x03:
                         self._schema(body, 0)
                     elif op == 0x04:
@@ -886,14 +918,14 @@ class BagReader:
                         pos += 9 + ln
                         break
                 else:
+                    if not flush():
+                        break
                     fh.seek(ln, 1)
                 pos += 9 + ln
                 self.read.bytes_read = self._bytes_base + pos
                 if self.progress is not None and time.perf_counter() - t_prog > 0.5:
                     t_prog = time.perf_counter()
                     self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
-            if loose:
-                self._loose(loose)
         self.read.bytes_read = self._bytes_base + pos
         if done:
             self.read.bytes_read = self._bytes_base + size
@@ -914,7 +946,26 @@ class BagReader:
             return
         self._batch(bytes(buf), by)
 
-    def _chunk(self, f, pos, body, dz) -> bool:
+    def _by_index(self, buf, indexes) -> Optional[Dict[int, np.ndarray]]:
+        """Message record offsets per channel from a chunk's Message Index records (None if
+        they do not describe the chunk: unknown channels, offsets not on message records)."""
+        b8 = np.frombuffer(buf, np.uint8)
+        by: Dict[int, np.ndarray] = {}
+        for ib in indexes:
+            if len(ib) < 6:
+                return None
+            cid, = _U16(ib, 0)
+            blen, = _U32(ib, 2)
+            if blen % 16 or 6 + blen > len(ib) or cid not in self.channels or cid in by:
+                return None
+            offs = np.frombuffer(ib, '<u8', count=blen // 8, offset=6).reshape(-1, 2)[:, 1].astype(np.int64)
+            if len(offs) and (int(offs.max()) + 31 > len(buf) or int(offs.min()) < 0 or np.any(b8[offs] != 5)):
+                return None
+            if len(offs):
+                by[cid] = offs
+        return by
+
+    def _chunk(self, f, pos, body, dz, indexes=()) -> bool:
         try:
             t0, t1, usize, crc = _CHUNK_HDR(body, 0)
             comp, p = _mstr(body, 28)
@@ -933,7 +984,9 @@ class BagReader:
                 raise ValueError(f'chunk decompresses to {len(buf)} bytes, its header says {usize}')
             if crc and (zlib.crc32(buf) & 0xFFFFFFFF) != crc:
                 raise ValueError('chunk CRC mismatch')
-            by = self._walk_records(buf)
+            by = self._by_index(buf, indexes) if indexes else None
+            if by is None:
+                by = self._walk_records(buf)
         except Exception as exc:  # noqa: BLE001 -- a damaged chunk ends the read, as a truncation
             self._stop(f, pos, f'chunk {self.read.chunks + 1} at byte {pos} is damaged ({exc})')
             return False
@@ -967,6 +1020,7 @@ class BagReader:
         if self.progress is not None:
             self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
         topics = {ch[0] for ch in self.channels.values()}
+        self.read.topics = sorted(topics)
         missing = [t for t in REQUIRED_TOPICS if t not in topics]
         if missing:
             raise MissingTopicsError(self.path, missing, 'not in the bag' if not self.read.truncated
@@ -1247,7 +1301,8 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
                                                   'steps': str(steps), 'sim_time_s': repr(t * 1e-9)}), t)
             if k % 50 == 0 or final:
                 put('/energy', w.float64_array(books.copy(), [(nm, 1, 1) for nm in T.ENERGY_FIELDS]), t)
-                put('/tf', w.tf([(t, 'world', 'pelvis', (W[0], W[1] + 0.1, 0.85), (0.0, 0.0, 0.0, 1.0))]), t)
+                zy = maps.pelvis_zy(r, maps.tree_q(r, anat(r, q)[None, :], q[None, 0:2]), W[None, :])[0]
+                put('/tf', w.tf([(t, 'world', 'pelvis', (W[0], zy[1], zy[0]), (0.0, 0.0, 0.0, 1.0))]), t)
             if k and (k % 10 == 0 or final):
                 put('/contact/left_foot', w.wrench_stamped(t - dt_ns, 'world', (0.0, 1.0, 300.0)), t)
                 put('/contact/right_foot', w.wrench_stamped(t - dt_ns, 'world', (0.0, 0.0, 0.0)), t)

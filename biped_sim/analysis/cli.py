@@ -1,0 +1,282 @@
+"""``biped analyze BAG`` and ``biped compare DIR_OR_BAG...`` (registered into biped_sim.cli).
+
+Exit status: 0 done; 1 the input is not a usable bag (not a bag, needed topics missing,
+nothing readable); 2 usage (bad arguments, a path that does not exist, an output directory
+that cannot be written); 3 a truncated bag: what could be read was analysed and written, and
+the message says where reading stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from biped_sim.cli import command
+
+EXIT_BAD_INPUT = 1
+EXIT_USAGE = 2
+EXIT_TRUNCATED = 3
+
+
+def _fail(msg: str, code: int = EXIT_USAGE) -> int:
+    print(f"biped: error: {msg}", file=sys.stderr)
+    return code
+
+
+def _writable_dir(path) -> Path | None:
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError:
+        return None
+    return p
+
+
+def _run_name(path: Path) -> str:
+    """A run's name from its bag path: the bag directory's (or .mcap's) name, or the run
+    directory's when the bag is the ``bag`` of a walk output directory."""
+    p = path.resolve()
+    name = p.stem if p.is_file() else p.name
+    if p.is_file() and p.parent.joinpath("metadata.yaml").exists():
+        p = p.parent
+        name = p.name
+    if name == "bag" and p.parent.name:
+        name = p.parent.name
+    return name
+
+
+def _model(args):
+    from biped_sim.model import load
+    return load(getattr(args, "config", None))
+
+
+def _stability_line(stab: dict) -> str:
+    if stab.get("max_multiplier_modulus") is not None:
+        return (f"cycle: transient {stab['transient_steps']} step(s), max |Floquet multiplier| "
+                f"{stab['max_multiplier_modulus']:.3f} ({'stable' if stab['stable'] else 'unstable'}), "
+                f"spread {stab['spread']:.3g}")
+    extra = f"transient {stab['transient_steps']} step(s); " if stab.get("transient_steps") is not None else ""
+    return f"cycle: {extra}no Floquet estimate: {stab.get('reason')}"
+
+
+def _summary_line(s: dict) -> str:
+    state = (f"fell at {s['fall_time_s']:.3f} s ({s['fall_reason']})" if s["fell"]
+             else ("interrupted" if s["interrupted"] else "walked"))
+    case = "-" if s["case"] is None else s["case"]
+    eta = s["energy_utilization"]
+    return (f"case {case}: {state}; {s['simulated_time_s']:.3f} s, {s['steps']} steps, "
+            f"{s['forward_progress_m']:.3f} m, step {s['step_length_m']:.3f} m, {s['velocity_mps']:.3f} m/s, "
+            f"E_in {s['input_energy_j']:.1f} J, eta {'-' if eta is None else f'{eta:.3f}'}")
+
+
+def _truncation_message(rep) -> str:
+    r = rep.read
+    return (f"{rep.path} is truncated: {r.stop_reason}; analysed what could be read: "
+            f"{len(rep.log)} periods up to t = {rep.t_end_ns * 1e-9:.4f} s "
+            f"({r.chunks} whole chunk(s), {r.bytes_read} of {r.file_bytes} bytes)")
+
+
+# --------------------------------------------------------------------------- analyze
+
+
+def _analyze_args(p):
+    p.add_argument("bag", help="a bag directory (metadata.yaml + .mcap) or a bare .mcap file")
+    p.add_argument("--out", help="output directory (default runs/analyze/<run name>)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+@command("analyze", "evaluate a recorded bag: the walk summary, cycle stability (Floquet) and plots",
+         _analyze_args)
+def cmd_analyze(args) -> int:
+    from .replay import BagError, progress_printer, replay
+    from .report import write_report
+
+    bag = Path(args.bag)
+    if not bag.exists():
+        return _fail(f"{args.bag}: no such bag (file or directory)")
+    out_path = args.out or str(Path("runs") / "analyze" / _run_name(bag))
+    out = _writable_dir(out_path)
+    if out is None:
+        return _fail(f"--out {out_path!r} cannot be written")
+    model = _model(args)
+    t0 = time.perf_counter()
+    try:
+        rep = replay(bag, model, progress=None if args.quiet else progress_printer())
+    except BagError as exc:
+        return _fail(str(exc), EXIT_BAD_INPUT)
+    t_read = time.perf_counter() - t0
+    res = write_report(out, rep, plots_on=not args.no_plots, model=model)
+    wall = time.perf_counter() - t0
+    print(_summary_line(res["summary"]))
+    print(_stability_line(res["stability"]))
+    for note in rep.notes:
+        print(f"biped: note: {note}", file=sys.stderr)
+    print(f"read {len(rep.log)} periods ({rep.t_end_ns * 1e-9:.2f} s simulated, "
+          f"{rep.read.file_bytes / 1e6:.1f} MB) in {t_read:.2f} s; wrote {', '.join(res['files'])} in {out} "
+          f"({wall:.2f} s in all)", file=sys.stderr)
+    if rep.read.truncated:
+        print(f"biped: warning: {_truncation_message(rep)}", file=sys.stderr)
+        return EXIT_TRUNCATED
+    return 0
+
+
+# --------------------------------------------------------------------------- compare
+
+
+def _compare_args(p):
+    p.add_argument("inputs", nargs="+", metavar="DIR_OR_BAG",
+                   help="analysis or walk output directories (summary.json) or bags")
+    p.add_argument("--out", default="runs/compare", help="output directory (default runs/compare)")
+    p.add_argument("--labels", help="comma-separated run labels (default: the directory names)")
+    p.add_argument("--no-plots", action="store_true", help="skip the overlay plots")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def _is_bag(p: Path) -> bool:
+    if p.is_file():
+        return p.suffix == ".mcap" or p.read_bytes()[:8] == b"\x89MCAP0\r\n"
+    return (p / "metadata.yaml").exists() or any(p.glob("*.mcap"))
+
+
+def _from_bag(p: Path, model, quiet: bool):
+    from .replay import progress_printer, replay
+    from .report import cycle_stability, series_of, summary_of
+
+    rep = replay(p, model, progress=None if quiet else progress_printer())
+    return summary_of(rep), cycle_stability(rep), series_of(rep.log, rep.dt_ns), rep
+
+
+def load_run(p: Path, model, *, quiet: bool = True) -> dict:
+    """One compared run: {'summary', 'stability', 'series' (or None), 'split', 'notes'}."""
+    from .replay import BagError
+    from .report import split_time
+
+    notes = []
+    if p.is_dir() and (p / "summary.json").exists():
+        try:
+            summary = json.loads((p / "summary.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise BagError(f"{p / 'summary.json'}: not a summary ({exc})") from None
+        stab = None
+        if (p / "stability.json").exists():
+            stab = json.loads((p / "stability.json").read_text())
+        series = None
+        if (p / "series.npz").exists():
+            with np.load(p / "series.npz") as z:
+                series = z["log"]
+        if (series is None or stab is None) and (p / "bag").exists() and _is_bag(p / "bag"):
+            _s, stab2, series2, _rep = _from_bag(p / "bag", model, quiet)
+            stab = stab if stab is not None else stab2
+            series = series if series is not None else series2
+        if series is None:
+            notes.append(f"{p}: no series.npz and no bag: left out of the overlays")
+        stab = stab or {}
+        return {"summary": summary, "stability": stab, "series": series,
+                "split": split_time(stab, summary), "notes": notes}
+    if _is_bag(p):
+        summary, stab, series, rep = _from_bag(p, model, quiet)
+        if rep.read.truncated:
+            notes.append(f"{p}: truncated bag, read up to t = {rep.t_end_ns * 1e-9:.3f} s")
+        return {"summary": summary, "stability": stab, "series": series,
+                "split": split_time(stab, summary), "notes": notes}
+    raise BagError(f"{p}: neither a run directory (summary.json) nor a bag")
+
+
+@command("compare", "compare runs (bags or analysis/walk directories): Table II style table and overlays",
+         _compare_args)
+def cmd_compare(args) -> int:
+    from biped_control import plots
+
+    from .replay import BagError
+    from .report import phase_overlay, write_table
+
+    paths = [Path(x) for x in args.inputs]
+    for p in paths:
+        if not p.exists():
+            return _fail(f"{p}: no such file or directory")
+    labels = None
+    if args.labels:
+        labels = [s.strip() for s in args.labels.split(",")]
+        if len(labels) != len(paths):
+            return _fail(f"--labels gives {len(labels)} label(s) for {len(paths)} input(s)")
+    else:
+        labels = [_run_name(p) for p in paths]
+        seen = {}
+        for i, lab in enumerate(labels):
+            if lab in seen:
+                labels[i] = f"{lab} ({i + 1})"
+            seen[lab] = i
+    out = _writable_dir(args.out)
+    if out is None:
+        return _fail(f"--out {args.out!r} cannot be written")
+    model = _model(args)
+    runs = []
+    for p, lab in zip(paths, labels):
+        try:
+            runs.append(load_run(p, model, quiet=args.quiet))
+        except BagError as exc:
+            return _fail(str(exc), EXIT_BAD_INPUT)
+    rows = []
+    for lab, r in zip(labels, runs):
+        st = r["stability"] or {}
+        rows.append(dict(r["summary"], run=lab, transient_steps=st.get("transient_steps"),
+                         max_multiplier_modulus=st.get("max_multiplier_modulus"), spread=st.get("spread")))
+    files = write_table(out, rows)
+    with_series = [(lab, r) for lab, r in zip(labels, runs) if r["series"] is not None and len(r["series"])]
+    if not args.no_plots and with_series:
+        plots.power([r["series"] for _, r in with_series], out / "power_overlay.png",
+                    labels=[lab for lab, _ in with_series])
+        phase_overlay([r["series"] for _, r in with_series], [lab for lab, _ in with_series],
+                      out / "phase_overlay.png",
+                      splits=[math.nan if r["split"] is None else r["split"] for _, r in with_series])
+        files += ["power_overlay.png", "phase_overlay.png"]
+    sys.stdout.write((out / "table.md").read_text())
+    for r in runs:
+        for n in r["notes"]:
+            print(f"biped: note: {n}", file=sys.stderr)
+    print(f"compared {len(runs)} run(s); wrote {', '.join(files)} in {out}", file=sys.stderr)
+    return 0
+
+
+# ----------------------------------------------------------------------------- bench
+
+
+def _register_bench():
+    from biped_sim import bench
+
+    @bench.figure("analysis")
+    def _analysis(model, quick: bool) -> dict:
+        """Replay + summary + cycle stability of a synthetic bag of every topic at the stack's
+        rates (2 s quick, else 30 s = 150k periods); no plots."""
+        from .replay import replay, synthesize_bag
+        from .report import cycle_stability, summary_of
+
+        dur = 2.0 if quick else 30.0
+        with tempfile.TemporaryDirectory(prefix="vla_biped_analysis_") as tmp:
+            bag = Path(tmp) / "bag"
+            t0 = time.perf_counter()
+            synthesize_bag(bag, duration_s=dur, step_time_s=0.5, model=model)
+            t_write = time.perf_counter() - t0
+            size = sum(f.stat().st_size for f in bag.iterdir())
+            replay(bag, model)          # warm (numba kernels load from the cache)
+            t0 = time.perf_counter()
+            rep = replay(bag, model)
+            summary_of(rep)
+            cycle_stability(rep)
+            wall = time.perf_counter() - t0
+        return {"analysis_bag_s": dur, "analysis_bag_mb": round(size / 1e6, 1),
+                "analysis_periods": int(len(rep.log)), "analysis_wall_s": round(wall, 3),
+                "analysis_periods_per_s": round(len(rep.log) / wall), "analysis_synth_write_s": round(t_write, 1)}
+
+
+_register_bench()
