@@ -543,6 +543,7 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
     want_stick = stick_attempt > 0 or (new_pt >= 0 and not (mode[M_CT] == 1 or mode[M_CH] == 1)) \
         or mode[M_FT] == STICK
     result = STICK if want_stick else SLIP
+    forced_stick = False
     if new_pt >= 0 and not (mode[M_CT] == 1 or mode[M_CH] == 1):
         mode[M_AP] = new_pt
     m = 0
@@ -602,7 +603,7 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
             else:
                 mode[M_STOP + kind - 2] = 0
             continue
-        if want_stick and any_contact and stick_attempt != 2:
+        if want_stick and any_contact and stick_attempt != 2 and not forced_stick:
             pn = 0.0
             pt_ = 0.0
             for r in range(m):
@@ -613,6 +614,24 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
             if abs(pt_) > geo.mu_s * max(pn, 0.0):
                 want_stick = False
                 result = SLIP
+                continue
+        if not want_stick and any_contact and not forced_stick:
+            # A sliding impulse must not reverse the slip: if the post-impact slip velocity
+            # has the opposite sign, kinetic friction would have stopped the slip inside
+            # the impact, so the impact ends sticking (and no energy is created).
+            ap = mode[M_AP] if (mode[M_CT + mode[M_AP]] == 1 or new_pt == mode[M_AP]) else 1 - mode[M_AP]
+            row = cw.adv[28, :n]
+            point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, geo.pts_free[ap], 1, row)
+            vt_post = 0.0
+            for j in range(n):
+                dq = 0.0
+                for c in range(m):
+                    dq += cw.X[1 + c, j] * cw.sol[c]
+                vt_post += row[j] * (qd[j] + dq)
+            if mode[M_FS] * vt_post < -1e-12:
+                want_stick = True
+                forced_stick = True
+                result = STICK
                 continue
         break
     any_contact = mode[M_CT] == 1 or mode[M_CH] == 1 or new_pt >= 0

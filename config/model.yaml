@@ -71,31 +71,33 @@ assumptions:
   slip_damping_kf1: 0.0             # k_f1 of Eq. 14 [N s/m]; not given by the paper
 
 open_choices:
+  # Values: the best set of `biped search` (runs/search2: 448 CMA-ES evaluations, 6 s horizon,
+  # all five cases; see docs/search.md).  It does NOT walk: it stands on one leg and swings.
   q8_axis:
-    value: roll
+    value: twist
     choices: [twist, roll]          # twist: about the trunk axis z; roll: lateral, about y
   foot_length:
-    value: 0.26
+    value: 0.2362
     range: [0.22, 0.28]             # heel to toe [m]
   ankle_offset:
-    value: 0.06
+    value: 0.0619
     range: [0.04, 0.08]             # ankle ahead of the heel [m]
   psi_point:
     value: head_top
     choices: [head_top, head_centre]
   psi_reference:
-    value: contact_point
+    value: ankle
     choices: [toe, ankle, heel, contact_point]
   psi_reference_offset:
-    value: 0.0
+    value: 0.0858
     range: [-0.1, 0.5]              # forward offset of psi's reference [m]
   psi_axes:
     value: world_parallel
     choices: [world_parallel, head_fixed]
   psi_reference_slide_time:
-    value: 0.0
+    value: 0.2987
     range: [0.0, 0.6]               # T_ref: slide of psi's reference at an exchange [s]
-  sign_t2: {value: 1, choices: [-1, 1]}
+  sign_t2: {value: -1, choices: [-1, 1]}
   sign_t3: {value: 1, choices: [-1, 1]}
   sign_t5: {value: 1, choices: [-1, 1]}
   sign_t6: {value: 1, choices: [-1, 1]}
@@ -114,30 +116,30 @@ open_choices:
     value: constraint
     choices: [constraint, spring]
   stop_stiffness:
-    value: 2000.0
+    value: 1641.5624
     range: [200.0, 20000.0]         # N m/rad (spring stops)
   stop_damping:
-    value: 20.0
+    value: 8.3479
     range: [0.0, 200.0]             # N m s/rad (spring stops)
   exchange_requires_airborne:
     value: true
     choices: [false, true]
   min_step_time:
-    value: 0.0
+    value: 0.1591
     range: [0.0, 0.5]               # s
   # Initial posture (model card: "upright with the free foot lifted; a step
   # stance; a small forward lean").  Anatomical angles, see docs/model.md.
   initial_free_hip:
-    value: 0.25
+    value: 0.2146
     range: [0.0, 0.4]               # free thigh forward of the pelvis [rad]
   initial_free_knee:
-    value: -0.3
+    value: -0.5655
     range: [-0.8, 0.0]              # free knee flexion is negative [rad]
   initial_free_ankle:
-    value: 0.0
+    value: 0.3831
     range: [-0.4, 0.4]              # free foot relative to its shank [rad]
   initial_lean:
-    value: 0.0
+    value: -0.021
     range: [-0.1, 0.2]              # support ankle lean, positive forward [rad]
 
 initial_state:

@@ -77,9 +77,11 @@ def test_unreadable_and_invalid_yaml(tmp_path):
 
 
 def test_with_choices_validates(model):
-    cfg = with_choices(model.config, q8_axis="twist", foot_length=0.24)
-    assert cfg.choice("q8_axis") == "twist" and cfg.choice("foot_length") == 0.24
-    assert model.config.choice("q8_axis") == "roll"
+    before = model.config.choice("q8_axis")
+    other = "twist" if before == "roll" else "roll"
+    cfg = with_choices(model.config, q8_axis=other, foot_length=0.24)
+    assert cfg.choice("q8_axis") == other and cfg.choice("foot_length") == 0.24
+    assert model.config.choice("q8_axis") == before          # the original is untouched
     with pytest.raises(ConfigError, match="outside"):
         with_choices(model.config, foot_length=0.1)
     with pytest.raises(ConfigError, match="unknown open choice"):

@@ -178,8 +178,10 @@ def standing_fall(model):
     tau = np.zeros(18)
     lowest = []
     cone = []
+    impact_books = []
     while p.fallen is None and p.t < 5.0:
         p.step(tau=tau)
+        impact_books.append(p.books.impact + p.books.stop_impact)
         z = [p.point(f"{s}_{pt}")[2] for s in ("left", "right") for pt in ("toe", "heel")]
         lowest.append(min(z))
         gm, F = p.gait_mode(), p.contact_forces()
@@ -188,7 +190,16 @@ def standing_fall(model):
         if gm.free_contact != "air" and gm.free_slip == "stick":
             cone.append(abs(F["free_toe_tangential"] + F["free_heel_tangential"])
                         - model.config.mu_static * (F["free_toe_normal"] + F["free_heel_normal"]))
+    p.impact_books = np.array(impact_books)
     return p, np.array(lowest), np.array(cone)
+
+
+def test_every_impact_dissipates(standing_fall):
+    """Plastic impacts (with friction-limited, non-reversing tangential impulses) never
+    create energy: the impact loss only grows."""
+    p, _, _ = standing_fall
+    assert p.books.impact > 0.0
+    assert np.diff(p.impact_books).min() >= -1e-9
 
 
 def test_standing_without_torque_falls_and_is_reported(standing_fall):

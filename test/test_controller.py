@@ -104,7 +104,7 @@ def test_feedforward_scales_with_d_and_signs_flip_each_term(model):
     b = feedforward_torque(params=control_params(model.config, case=3), **t)   # D = 1.2
     assert np.allclose(b, 1.2 * a)
     for name, idx in (("sign_t2", 2), ("sign_t3", 3), ("sign_t5", 5), ("sign_t6", 6), ("sign_t7", 7), ("sign_w8", 8)):
-        flipped = control_params(with_choices(model.config, **{name: -1}), case=5)
+        flipped = control_params(with_choices(model.config, **{name: -int(model.config.choice(name))}), case=5)
         c = feedforward_torque(params=flipped, **t)
         assert c[idx] == pytest.approx(-a[idx])
         others = [i for i in range(18) if i != idx]

@@ -31,6 +31,12 @@ WALL = ('wall_time_s', 'real_time_factor')
 DURATION_NS = 400_000_000      # 0.4 s: an exchange, tiptoe and slip events with PARAMS
 
 
+@pytest.fixture(scope='module')
+def model(first_guess_model):
+    """These scenarios were built on the model card's first guesses (see conftest)."""
+    return first_guess_model
+
+
 def soft_params(model):
     """Case 5 with softer gains: it stays up long enough to exchange support (the paper's
     gains, at this stage of the controller, make the support foot leave the floor at once)."""

@@ -144,7 +144,8 @@ def _compare_args(p):
 
 def _is_bag(p: Path) -> bool:
     if p.is_file():
-        return p.suffix == ".mcap" or p.read_bytes()[:8] == b"\x89MCAP0\r\n"
+        with open(p, "rb") as fh:
+            return fh.read(8) == b"\x89MCAP0\r\n"
     return (p / "metadata.yaml").exists() or any(p.glob("*.mcap"))
 
 

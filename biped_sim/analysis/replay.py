@@ -47,7 +47,6 @@ Bad input
 
 from __future__ import annotations
 
-import math
 import struct
 import sys
 import time
@@ -75,6 +74,9 @@ QLOG_EVERY = 50                  # periods between rows of the tree-coordinate l
 #: topics the summary cannot do without
 REQUIRED_TOPICS = ('/clock', '/joint_states', '/support/joint_states', '/energy', '/gait/footstep',
                    '/gait/events', '/gait/mode')
+#: of those, the ones without which nothing can be computed (the others may be silent: no
+#: event yet in a truncated bag)
+NONEMPTY_TOPICS = ('/joint_states', '/support/joint_states', '/energy', '/gait/footstep', '/gait/mode')
 #: topics used where present: head heights, the Poincare section, model checks
 OPTIONAL_TOPICS = ('/head_pose/ground_truth', '/gait/exchange_state', '/robot_description', '/tf')
 #: /gait/events kinds the plant node adds to the plant's own events (not in Plant.events)
@@ -752,8 +754,8 @@ class BagReader:
             if js.max_seen is None or sup.max_seen is None:
                 return
             h = min(js.max_seen, sup.max_seen)
-            if head.present:
-                h = min(h, head.max_seen)
+            if head.present and head.max_seen >= h - 1_000_000_000:
+                h = min(h, head.max_seen)      # (a head pose stream that stopped does not hold the rest)
         st1, c1 = js.take_upto(h)
         st2, c2 = sup.take_upto(h)
         sth, ch = head.take_upto(h)
@@ -1003,7 +1005,7 @@ class BagReader:
         missing = [t for t in REQUIRED_TOPICS if t not in have]
         if missing:
             raise MissingTopicsError(self.path, missing)
-        empty = [t for t in REQUIRED_TOPICS if have.get(t, 0) == 0]
+        empty = [t for t in NONEMPTY_TOPICS if have.get(t, 0) == 0]
         if empty:
             raise MissingTopicsError(self.path, empty, 'recorded without any message')
 
@@ -1025,7 +1027,7 @@ class BagReader:
         if missing:
             raise MissingTopicsError(self.path, missing, 'not in the bag' if not self.read.truncated
                                      else 'not in what could be read of the truncated bag')
-        empty = [t for t in REQUIRED_TOPICS if not self.read.counts.get(t)]
+        empty = [t for t in NONEMPTY_TOPICS if not self.read.counts.get(t)]
         if empty:
             raise MissingTopicsError(self.path, empty, 'without any message')
         if self._prev is None:
@@ -1074,10 +1076,13 @@ class BagReader:
         rep = Replay(path=self.path, custom_data=custom, log=log, qlog=qlog,
                      dt_ns=int(self.dt_ns or self.model.config.sampling_time_ns),
                      t_end_ns=int(t_end), t_last_state_ns=t_last, events=events, node_events=node_events,
-                     footsteps=sorted(self.footsteps), exchanges=sorted(self.exchanges, key=lambda x: x.t_ns),
+                     footsteps=sorted(self.footsteps, key=lambda f: f[0]), exchanges=sorted(self.exchanges, key=lambda x: x.t_ns),
                      modes=modes, energy=energy, energy_log_time_ns=e_lt, read=self.read,
                      notes=list(self.notes))
         self._model_check(rep)
+        if rep.run_end is None and not self.read.truncated:
+            rep.notes.append('no run_end status on /gait/events: the end of the run is not in the bag '
+                             '(the recording stopped before the plant)')
         if self.read.dropped_states:
             rep.notes.append(f'{self.read.dropped_states} full-rate message(s) without the partner '
                              'topic of the same stamp were left out')
@@ -1323,6 +1328,6 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
 
 
 __all__ = ['replay', 'BagReader', 'Replay', 'ReadInfo', 'BagEvent', 'ExchangeState', 'BagError',
-           'MissingTopicsError', 'REQUIRED_TOPICS', 'OPTIONAL_TOPICS', 'resolve_bag', 'mode_code_of',
+           'MissingTopicsError', 'REQUIRED_TOPICS', 'NONEMPTY_TOPICS', 'OPTIONAL_TOPICS', 'resolve_bag', 'mode_code_of',
            'decode_joint_states', 'decode_pose_stamped', 'TreeMaps', 'progress_printer', 'synthesize_bag',
            'LOG_COLS', 'QLOG_EVERY']

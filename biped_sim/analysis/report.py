@@ -164,12 +164,18 @@ def run_notes(rep: Replay) -> List[str]:
     notes = []
     r = rep.read
     if r.truncated:
+        e_at = '' if rep.energy_log_time_ns is None else \
+            f'; the energy books are those of t = {rep.energy_log_time_ns * 1e-9:.4f} s (the last /energy read)'
         notes.append(f'truncated bag: read up to t = {rep.t_end_ns * 1e-9:.4f} s ({r.stop_reason}); '
-                     'the summary covers the run up to then')
+                     f'the summary covers the run up to then{e_at}')
     end = rep.run_end
     if end is not None and end.detail == 'interrupted':
         notes.append(f'interrupted at t = {end.t_ns * 1e-9:.4f} s; the bag and the results cover the run '
                      'up to then')
+    mc = rep.model_check
+    if mc.get('urdf_matches') is False or (mc.get('pelvis_tf_max_error_m') or 0.0) > 1e-6:
+        notes.append('the bag was recorded with another model than the one used here for the kinematics '
+                     '(heights, pelvis y: velocity_mps, forward_progress_m); pass the run\'s model with --config')
     to = [e for e in rep.node_events if e.kind == 'command_timeout']
     if to:
         notes.append(f'{len(to)} command timeout(s) from t = {to[0].t_ns * 1e-9:.4f} s: the plant applied the '
@@ -191,15 +197,30 @@ def section_states(rep: Replay):
 
 
 def _reduce(X: np.ndarray):
-    """Scaled (by the coordinates' spread) and reduced (to the excited directions) section."""
+    """Scaled (by the coordinates' spread) and reduced (to the excited directions) section:
+    (Z, r, back) with ``X ~= back(Z)``."""
+    mu = X.mean(axis=0)
     sd = X.std(axis=0)
     sd[sd == 0] = 1.0
-    Z = (X - X.mean(axis=0)) / sd
-    U, s, Vt = np.linalg.svd(Z, full_matrices=False)
+    Zs = (X - mu) / sd
+    U, s, Vt = np.linalg.svd(Zs, full_matrices=False)
     if not len(s) or s[0] == 0:
-        return Z[:, :0], 0
+        return Zs[:, :0], 0, None
     r = int(np.sum(s > RANK_TOL * s[0]))
-    return Z @ Vt[:r].T, r
+    P = Vt[:r]
+    return Zs @ P.T, r, (lambda z: mu + sd * (np.atleast_2d(z) @ P))
+
+
+def _fixed_point(Z: np.ndarray, A: np.ndarray) -> Optional[np.ndarray]:
+    """Fixed point z* = A z* + b of the affine return map fitted to Z (b recomputed as the
+    mean offset, which is what the least squares with an intercept gives)."""
+    zbar = Z.mean(axis=0)
+    Y0, Y1 = Z[:-1] - zbar, Z[1:] - zbar
+    b = (Y1 - Y0 @ A.T).mean(axis=0)
+    try:
+        return zbar + np.linalg.solve(np.eye(len(A)) - A, b)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def cycle_stability(rep: Replay) -> dict:
@@ -217,7 +238,7 @@ def cycle_stability(rep: Replay) -> dict:
                                f"(at least {MIN_TAIL} states)",
         "transient_steps": None, "transient_time_s": None,
         "floquet": None, "max_multiplier_modulus": None, "stable": None,
-        "spread": None, "spread_per_coordinate": None,
+        "spread": None, "spread_per_coordinate": None, "fixed_point": None,
         "reason": None,
     }
     if K == 0 and '/gait/exchange_state' not in rep.read.topics:
@@ -243,7 +264,7 @@ def cycle_stability(rep: Replay) -> dict:
                                     for j, (n, _i, _r) in enumerate(SECTION)}
     k_lin = transient_length(X=X, tol=LINEAR_TOL, min_tail=MIN_TAIL)
     k_lin = k0 if k_lin is None else min(k_lin, k0)
-    Z, r = _reduce(X[k_lin:])
+    Z, r, back = _reduce(X[k_lin:])
     if r == 0:
         out["reason"] = "the section states are constant: nothing excites the return map, no multiplier can be fitted"
         return out
@@ -266,6 +287,9 @@ def cycle_stability(rep: Replay) -> dict:
                f"excited directions (singular values > {RANK_TOL:g} of the largest), from the first step within "
                f"{LINEAR_TOL:g} of the spread (linear regime) on",
     }
+    zs = _fixed_point(Z, est.A)
+    if zs is not None and np.all(np.isfinite(zs)):
+        out["fixed_point"] = {n: float(v) for (n, _i, _r), v in zip(SECTION, back(zs)[0])}
     out["max_multiplier_modulus"] = est.max_modulus
     out["stable"] = bool(est.max_modulus < 1.0)
     return out
@@ -366,10 +390,13 @@ def cycle_plot(rep: Replay, stab: dict, path):
         k0 = stab.get("transient_steps")
         sd = X.std(axis=0)
         sd[sd == 0] = 1.0
-        ref = X[k0:].mean(axis=0) if k0 is not None else X[-1]
+        fp = stab.get("fixed_point")
+        ref = (np.array([fp[n] for n, _i, _r in SECTION]) if fp is not None
+               else (X[k0:].mean(axis=0) if k0 is not None else X[-1]))
         dist = np.sqrt(np.sum(((X - ref) / sd) ** 2, axis=1))
         k = np.arange(1, len(X) + 1)
-        a1.semilogy(k, np.maximum(dist, 1e-16), "o-", ms=3, lw=0.8, label="|x_k - x*| (scaled)")
+        a1.semilogy(k, np.maximum(dist, 1e-16), "o-", ms=3, lw=0.8,
+                    label="|x_k - x*| (scaled; x* = " + ("fitted fixed point)" if fp is not None else "tail mean)"))
         lm = stab.get("max_multiplier_modulus")
         if lm is not None and lm > 0 and k0 is not None:
             fs = stab["floquet"]["fit_from_step"]
