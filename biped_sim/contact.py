@@ -50,7 +50,7 @@ from collections import namedtuple
 import numba as nb
 import numpy as np
 
-from .kernel import _JIT, _bias, _joint_transforms, _mass_matrix
+from .kernel import _JIT, _bias, _chol, _chol_solve, _joint_transforms, _mass_matrix
 
 AIR, STICK, SLIP = 0, 1, 2
 M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_STOP = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
@@ -215,45 +215,6 @@ def _gauss(A, rhs, m, sol):
             s -= A[r, k] * sol[k]
         sol[r] = s / A[r, r]
     return True
-
-
-@nb.njit(**_JIT)
-def _chol(M, free, L):
-    k = free.shape[0]
-    for a in range(k):
-        ia = free[a]
-        for bb in range(a + 1):
-            s = M[ia, free[bb]]
-            for c in range(bb):
-                s -= L[a, c] * L[bb, c]
-            if a == bb:
-                if s <= 0.0:
-                    return False
-                L[a, a] = math.sqrt(s)
-            else:
-                L[a, bb] = s / L[bb, bb]
-    return True
-
-
-@nb.njit(**_JIT)
-def _chol_solve(L, free, rhs_full, y, out_full):
-    """out_full[free] = M_ff^-1 rhs_full[free] using the factor L; out elsewhere 0."""
-    k = free.shape[0]
-    n = out_full.shape[0]
-    for a in range(k):
-        s = rhs_full[free[a]]
-        for c in range(a):
-            s -= L[a, c] * y[c]
-        y[a] = s / L[a, a]
-    for a in range(k - 1, -1, -1):
-        s = y[a]
-        for c in range(a + 1, k):
-            s -= L[c, a] * y[c]
-        y[a] = s / L[a, a]
-    for i in range(n):
-        out_full[i] = 0.0
-    for a in range(k):
-        out_full[free[a]] = y[a]
 
 
 # ----------------------------------------------------------------------------- one dynamics stage

@@ -298,17 +298,13 @@ def _mass_matrix(kt, ws):
 # ----------------------------------------------------------------------------- forward dynamics
 
 @nb.njit(**_JIT)
-def _solve_free(M, rhs, free, L, y, out):
-    """out[free] = M[free, free]^-1 rhs[free] by Cholesky; out elsewhere = 0.  False if not PD."""
-    n = out.shape[0]
+def _chol(M, free, L):
+    """Cholesky factor L of M[free, free] (lower, in L[:k, :k]); False if not positive definite."""
     k = free.shape[0]
-    for i in range(n):
-        out[i] = 0.0
     for a in range(k):
         ia = free[a]
         for bb in range(a + 1):
-            ib = free[bb]
-            s = M[ia, ib]
+            s = M[ia, free[bb]]
             for c in range(bb):
                 s -= L[a, c] * L[bb, c]
             if a == bb:
@@ -317,8 +313,16 @@ def _solve_free(M, rhs, free, L, y, out):
                 L[a, a] = math.sqrt(s)
             else:
                 L[a, bb] = s / L[bb, bb]
+    return True
+
+
+@nb.njit(**_JIT)
+def _chol_solve(L, free, rhs_full, y, out_full):
+    """out_full[free] = M_ff^-1 rhs_full[free] using the factor L of _chol; out elsewhere 0."""
+    k = free.shape[0]
+    n = out_full.shape[0]
     for a in range(k):
-        s = rhs[free[a]]
+        s = rhs_full[free[a]]
         for c in range(a):
             s -= L[a, c] * y[c]
         y[a] = s / L[a, a]
@@ -327,8 +331,18 @@ def _solve_free(M, rhs, free, L, y, out):
         for c in range(a + 1, k):
             s -= L[c, a] * y[c]
         y[a] = s / L[a, a]
+    for i in range(n):
+        out_full[i] = 0.0
     for a in range(k):
-        out[free[a]] = y[a]
+        out_full[free[a]] = y[a]
+
+
+@nb.njit(**_JIT)
+def _solve_free(M, rhs, free, L, y, out):
+    """out[free] = M[free, free]^-1 rhs[free] by Cholesky; out elsewhere = 0.  False if not PD."""
+    if not _chol(M, free, L):
+        return False
+    _chol_solve(L, free, rhs, y, out)
     return True
 
 
