@@ -17,7 +17,7 @@ from .walk import WalkSpec, _StopFlag, one_line, progress_printer, run_walk, wri
 
 TABLE_COLUMNS = (("case", "case"), ("kpz", "Kp_z"), ("d", "D"), ("steps", "steps"),
                  ("step_length_m", "step length [m]"), ("velocity_mps", "velocity [m/s]"),
-                 ("average_power_abs_w", "average power |.| [W]"), ("average_power_signed_w", "average power [W]"),
+                 ("average_power_abs_w", "average power abs [W]"), ("average_power_signed_w", "average power [W]"),
                  ("input_energy_j", "input energy [J]"), ("mechanical_energy_j", "mechanical energy [J]"),
                  ("energy_utilization", "energy utilization"), ("fell", "fell"), ("fall_time_s", "fall time [s]"))
 

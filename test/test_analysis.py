@@ -176,8 +176,9 @@ def test_third_party_bag_analyses_the_same(model, walk, rep, messages, tmp_path)
     other = replay(bag, model)
     assert np.array_equal(other.log, rep.log)
     s_stack, s_other = summary_of(rep), summary_of(other)
-    _compare_summaries(s_other, s_stack, skip=('case', 'duration_s'))
+    _compare_summaries(s_other, s_stack, skip=('case', 'duration_s', 'kpz', 'd'))
     assert s_other['case'] is None and s_other['duration_s'] is None     # run configuration: not recorded
+    assert s_other['kpz'] is None and s_stack['kpz'] is not None
     assert s_stack['case'] == 5 and s_stack['duration_s'] == 0.4
     # a bare .mcap file (no metadata.yaml) reads the same
     bare = tmp_path / 'bare.mcap'
@@ -289,7 +290,8 @@ def test_analyze_plots_and_compare(model, walk, tmp_path, capsys):
                           '--out', str(tmp_path / 'cmp'), '--quiet')
     assert code == 0, err
     table = (tmp_path / 'cmp' / 'table.md').read_text().splitlines()
-    assert len(table) == 2 + 3 and 'max |Floquet mult.|' in table[0]
+    assert len(table) == 2 + 3 and 'Floquet multiplier' in table[0] and 'power abs [W]' in table[0]
+    assert all(line.count(' | ') == table[0].count(' | ') for line in table[2:])
     assert table[2].startswith('| a_syn | 4 |') and table[3].startswith('| a_walk | 5 |')
     rows = (tmp_path / 'cmp' / 'table.csv').read_text().splitlines()
     assert rows[0].startswith('run,case,kpz,d,steps') and len(rows) == 4
@@ -301,3 +303,22 @@ def test_analyze_plots_and_compare(model, walk, tmp_path, capsys):
     assert code == 2 and 'nope' in err
     code, _, err = _cli(capsys, 'compare', str(tmp_path / 'a_syn'), '--labels', 'a,b', '--out', str(tmp_path / 'c'))
     assert code == 2 and '--labels' in err
+
+
+def test_footsteps_of_one_instant_keep_their_order(model, messages, tmp_path):
+    """Two support exchanges at the same instant (a ping-pong): the footsteps keep the order
+    the plant published them in (step lengths are successive differences)."""
+    from biped_sim.nodes.wire import Wire
+
+    w = Wire()
+    extra = [(0.135, -0.19), (-0.135, 1e-14)]
+    with BagRecorder(tmp_path / 'pingpong', T.recorded()) as rec:
+        for m in messages:
+            rec.write(m.topic, m.msg, m.log_time_ns)
+            if m.topic == '/joint_states' and m.log_time_ns == 200_000_000:
+                for x, y in extra:
+                    rec.write('/gait/footstep', w.point_stamped(199_950_000, 'world', (x, y, 0.07)), 200_000_000)
+    r = replay(tmp_path / 'pingpong', model)
+    assert r.support_positions[-2:] == [y for _x, y in extra]
+    s = summary_of(r)
+    assert s['steps'] == len(r.footsteps) - 1 and s['step_length_m'] == float(np.mean(np.diff(r.support_positions)))

@@ -269,7 +269,7 @@ def _register_bench():
             synthesize_bag(bag, duration_s=dur, step_time_s=0.5, model=model)
             t_write = time.perf_counter() - t0
             size = sum(f.stat().st_size for f in bag.iterdir())
-            replay(bag, model)          # warm (numba kernels load from the cache)
+            replay(bag, model)          # warm (imports, typestore)
             t0 = time.perf_counter()
             rep = replay(bag, model)
             summary_of(rep)

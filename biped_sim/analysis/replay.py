@@ -13,8 +13,8 @@ MCAP writer (``ros2 bag record -s mcap``, ``rosbags.rosbag2.Writer``) with the t
   coordinates q, q_dot of ``model.tree(Root(side, pivot))``, tree angle = sign * anatomical
   angle), the effort of the ``/joint_states`` at ``t_k+1`` (the torque applied over period
   k), ``/head_pose/ground_truth`` (psi's head point) and the forward kinematics of the
-  pelvis centre of mass (the compiled kernels the plant logs with, so the values are the
-  plant's to the bit);
+  pelvis centre of mass (the float operations of the compiled kernels the plant logs with,
+  vectorised over the periods, so the values are the plant's to the bit);
 * the hybrid events (``/gait/events``), footsteps (``/gait/footstep``), the states at the
   support exchanges (``/gait/exchange_state``, the Poincare section of the cycle analysis),
   the gait modes on change (``/gait/mode``), the last energy books (``/energy``), the final
@@ -23,8 +23,9 @@ MCAP writer (``ros2 bag record -s mcap``, ``rosbags.rosbag2.Writer``) with the t
 Streaming
 ---------
 The MCAP records are walked sequentially; each chunk (at most ``chunk_size`` bytes, 1 MiB
-for this stack's recorder) is decompressed (zstd, lz4 or none), its CRC checked, and the
-messages of the full-rate topics are decoded *in bulk*: a ``JointState`` or ``PoseStamped``
+for this stack's recorder) is decompressed (zstd, lz4 or none), its CRC checked, its
+messages located from the Message Index records that follow it (or by walking its records
+where there are none), and the messages of the full-rate topics are decoded *in bulk*: a ``JointState`` or ``PoseStamped``
 of a fixed layout (same names, same frame id length) is a fixed byte pattern, so the
 float64 arrays of a whole chunk are gathered with numpy instead of deserializing message
 by message.  The rare topics are deserialized with the Jazzy typestore.  The states of
@@ -47,6 +48,7 @@ Bad input
 
 from __future__ import annotations
 
+import math
 import struct
 import sys
 import time
@@ -55,15 +57,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
-import numba as nb
 import numpy as np
 
 from biped_control.loop import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY, L_PIN, L_PIVTOE, L_PPOS, \
     L_Q, L_Q8, L_QD8, L_ROOT, L_SIDE, L_T, L_WAISTZ, FREE_CONTACT, SUPPORT_CONTACT
-from biped_sim import contact as C
 from biped_sim import kernel as K
 from biped_sim.errors import BipedSimError
-from biped_sim.kernel import _JIT
 from biped_sim.nodes import topics as T
 from biped_sim.tree import Root
 
@@ -418,20 +417,76 @@ def decode_pose_stamped(buf8: np.ndarray, D: np.ndarray) -> Tuple[np.ndarray, np
     return st, xyz
 
 
-# -------------------------------------------------------------------- compiled FK
+# ------------------------------------------------------------- pelvis kinematics
 
 
-@nb.njit(**_JIT)
-def pelvis_points_k(kt, Q, W, body, off, ws, WR, Wp, out):
-    """World point ``off`` of ``body`` (+ the tree root W) for every row of Q: out[i] =
-    (z, y).  The same kernels and float operations as ``log_step`` (waist height, pelvis y)."""
-    P = np.empty(3)
-    for i in range(Q.shape[0]):
-        K._joint_transforms(kt, Q[i], ws.R, ws.ph)
-        C.world_frames(kt, ws, WR, Wp)
-        C.point_world(WR, Wp, body, off, P)
-        out[i, 0] = P[2] + W[i, 2]
-        out[i, 1] = P[1] + W[i, 1]
+def _cos_sin(q: np.ndarray):
+    """cos, sin of every element through the C library (what the compiled kernels call), so
+    that the kinematics below are the plant's to the bit."""
+    m = len(q)
+    return (np.fromiter(map(math.cos, q.tolist()), float, m), np.fromiter(map(math.sin, q.tolist()), float, m))
+
+
+def chain_point_rows(kt, Q: np.ndarray, W: np.ndarray, body: int, off: np.ndarray) -> np.ndarray:
+    """World position (m, 3) of the point ``off`` of ``body`` for every row of the tree
+    coordinates Q (m, n), plus the tree root W (m, 3): the float operations of
+    ``kernel._joint_transforms`` + ``contact.world_frames`` + ``contact.point_world`` (the
+    plant's log: waist height, pelvis y) in the same order, vectorised over the rows and
+    limited to the body's chain of ancestors."""
+    chain = []
+    i = int(body)
+    while i >= 0:
+        chain.append(i)
+        i = int(kt.parent[i])
+    chain.reverse()
+    m = Q.shape[0]
+    WR: Dict[int, np.ndarray] = {}
+    Wp: Dict[int, np.ndarray] = {}
+    for i in chain:
+        ax = kt.axis[i]
+        x, y, z = float(ax[0]), float(ax[1]), float(ax[2])
+        R = np.empty((m, 3, 3))
+        ph = np.empty((m, 3))
+        if kt.jtype[i] == 1:
+            R[:] = np.eye(3)
+            for r in range(3):
+                ph[:, r] = kt.p_hat[i, r] + kt.axis[i, r] * Q[:, i]
+        else:
+            c, s_ = _cos_sin(Q[:, i])
+            C = 1.0 - c
+            R[:, 0, 0] = c + x * x * C
+            R[:, 0, 1] = x * y * C - z * s_
+            R[:, 0, 2] = x * z * C + y * s_
+            R[:, 1, 0] = y * x * C + z * s_
+            R[:, 1, 1] = c + y * y * C
+            R[:, 1, 2] = y * z * C - x * s_
+            R[:, 2, 0] = z * x * C - y * s_
+            R[:, 2, 1] = z * y * C + x * s_
+            R[:, 2, 2] = c + z * z * C
+            ph[:] = kt.p_hat[i]
+        p = int(kt.parent[i])
+        if p < 0:
+            WR[i], Wp[i] = R, ph
+            continue
+        Rp, pp = WR[p], Wp[p]
+        Ri = np.empty((m, 3, 3))
+        pi = np.empty((m, 3))
+        for r in range(3):
+            acc = np.zeros(m)
+            for c_ in range(3):
+                sm = np.zeros(m)
+                for k in range(3):
+                    sm = sm + Rp[:, r, k] * R[:, k, c_]
+                Ri[:, r, c_] = sm
+                acc = acc + Rp[:, r, c_] * ph[:, c_]
+            pi[:, r] = pp[:, r] + acc
+        WR[i], Wp[i] = Ri, pi
+    Rb, pb = WR[int(body)], Wp[int(body)]
+    o0, o1, o2 = float(off[0]), float(off[1]), float(off[2])
+    out = np.empty((m, 3))
+    for r in range(3):
+        out[:, r] = (pb[:, r] + Rb[:, r, 0] * o0 + Rb[:, r, 1] * o1 + Rb[:, r, 2] * o2) + W[:, r]
+    return out
 
 
 class TreeMaps:
@@ -452,11 +507,7 @@ class TreeMaps:
             self.order.append(np.array([inv[j] for j in range(t.n) if j in inv], dtype=np.int64))
         self.pelvis = [t.body_names.index('pelvis') for t in self.trees]
         self.pelvis_com = [np.ascontiguousarray(kt.com[b]) for kt, b in zip(self.kts, self.pelvis)]
-        n = self.trees[0].n
-        self.ws = K.workspace(n)
-        self.WR = np.zeros((n, 3, 3))
-        self.Wp = np.zeros((n, 3))
-        self.n = n
+        self.n = self.trees[0].n
 
     def tree_q(self, r: int, anat: np.ndarray, sup: np.ndarray) -> np.ndarray:
         """Tree coordinates (m, n) of root r from anatomical (m, 16) and support (m, 2: slip,
@@ -468,11 +519,9 @@ class TreeMaps:
         return Q
 
     def pelvis_zy(self, r: int, Q: np.ndarray, W: np.ndarray) -> np.ndarray:
-        out = np.empty((Q.shape[0], 2))
-        if Q.shape[0]:
-            pelvis_points_k(self.kts[r], np.ascontiguousarray(Q), np.ascontiguousarray(W),
-                            np.int64(self.pelvis[r]), self.pelvis_com[r], self.ws, self.WR, self.Wp, out)
-        return out
+        """(z, y) of the pelvis COM for every row (waist height, pelvis y of the log)."""
+        P = chain_point_rows(self.kts[r], Q, W, self.pelvis[r], self.pelvis_com[r])
+        return P[:, [2, 1]]
 
 
 # ---------------------------------------------------------------------- the reader
@@ -516,7 +565,7 @@ class _Stream:
         if self.cols:
             st = np.concatenate((self.st, st))
             cols = {k: np.concatenate((self.cols[k], v)) for k, v in cols.items()}
-        if len(st) > 1 and np.any(np.diff(st) < 0):
+        if len(st) > 1 and np.any(st[1:] < st[:-1]):
             o = np.argsort(st, kind='stable')
             st = st[o]
             cols = {k: v[o] for k, v in cols.items()}
@@ -650,8 +699,9 @@ class BagReader:
             lt = _gather(buf8, O, 15, 8).view('<u8')[:, 0].astype(np.int64)
             D = O + 31
             DL = ln - 22
-            o = np.argsort(lt, kind='stable')
-            O, D, DL, lt = O[o], D[o], DL[o], lt[o]
+            if len(lt) > 1 and np.any(lt[1:] < lt[:-1]):
+                o = np.argsort(lt, kind='stable')
+                O, D, DL, lt = O[o], D[o], DL[o], lt[o]
             last = int(lt[-1])
             if self.read.last_log_time_ns is None or last > self.read.last_log_time_ns:
                 self.read.last_log_time_ns = last

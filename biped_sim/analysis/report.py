@@ -386,31 +386,33 @@ def cycle_plot(rep: Replay, stab: dict, path):
     plt = _plt()
     t, X = section_states(rep)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
-    if len(X) >= 2:
-        k0 = stab.get("transient_steps")
+    k0 = stab.get("transient_steps")
+    if len(X):
+        sc = a2.scatter(X[:, 0], X[:, 1], c=np.arange(1, len(X) + 1), s=12, cmap="viridis")
+        fig.colorbar(sc, ax=a2, label="step")
+    if len(X) >= 2 and k0 is not None:
         sd = X.std(axis=0)
         sd[sd == 0] = 1.0
         fp = stab.get("fixed_point")
-        ref = (np.array([fp[n] for n, _i, _r in SECTION]) if fp is not None
-               else (X[k0:].mean(axis=0) if k0 is not None else X[-1]))
+        ref = np.array([fp[n] for n, _i, _r in SECTION]) if fp is not None else X[k0:].mean(axis=0)
         dist = np.sqrt(np.sum(((X - ref) / sd) ** 2, axis=1))
         k = np.arange(1, len(X) + 1)
         a1.semilogy(k, np.maximum(dist, 1e-16), "o-", ms=3, lw=0.8,
                     label="|x_k - x*| (scaled; x* = " + ("fitted fixed point)" if fp is not None else "tail mean)"))
         lm = stab.get("max_multiplier_modulus")
-        if lm is not None and lm > 0 and k0 is not None:
+        if lm is not None and lm > 0:
             fs = stab["floquet"]["fit_from_step"]
             kk = np.arange(fs + 1, len(X) + 1)
             a1.semilogy(kk, dist[fs] * lm ** (kk - kk[0]), "--", lw=0.8, color="C3",
                         label=f"|lambda|max^k = {lm:.3f}^k")
-        if k0 is not None:
-            a1.axvline(k0 + 1, color="0.5", lw=0.8, ls=":", label=f"cycle from step {k0 + 1}")
+        a1.axvline(k0 + 1, color="0.5", lw=0.8, ls=":", label=f"cycle from step {k0 + 1}")
         a1.legend(fontsize=7)
-        sc = a2.scatter(X[:, 0], X[:, 1], c=k, s=12, cmap="viridis")
-        fig.colorbar(sc, ax=a2, label="step")
     else:
-        a1.text(0.5, 0.5, stab.get("reason") or "no section states", ha="center", va="center", fontsize=8,
-                wrap=True, transform=a1.transAxes)
+        import textwrap
+        a1.text(0.5, 0.5, textwrap.fill(stab.get("reason") or "no section states", 45), ha="center", va="center",
+                fontsize=8, transform=a1.transAxes)
+        a1.set_xticks([])
+        a1.set_yticks([])
     a1.set_xlabel("step")
     a1.set_ylabel("distance from the cycle")
     a1.set_title("return to the cycle", fontsize=9)
@@ -446,7 +448,7 @@ def phase_overlay(series: Sequence[np.ndarray], labels: Sequence[str], path, *, 
 
 # ---------------------------------------------------------------------------- compare
 
-STABILITY_COLUMNS = (("transient_steps", "transient [steps]"), ("max_multiplier_modulus", "max |Floquet mult.|"),
+STABILITY_COLUMNS = (("transient_steps", "transient [steps]"), ("max_multiplier_modulus", "largest Floquet multiplier modulus"),
                      ("spread", "cycle spread"))
 
 
@@ -471,9 +473,11 @@ def write_table(out: Path, rows: List[dict]) -> List[str]:
         w.writerow([k for k, _ in cols])
         for r in rows:
             w.writerow([r.get(k) for k, _ in cols])
-    lines = ["| " + " | ".join(h for _, h in cols) + " |", "|" + "---|" * len(cols)]
+    def cell(text):
+        return str(text).replace("|", "\\|")
+    lines = ["| " + " | ".join(cell(h) for _, h in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        lines.append("| " + " | ".join(_fmt(r.get(k)) for k, _ in cols) + " |")
+        lines.append("| " + " | ".join(cell(_fmt(r.get(k))) for k, _ in cols) + " |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
     return ["table.md", "table.csv"]
 

@@ -264,7 +264,8 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
             rec = nodes['recorder'] = classes['recorder'](
                 context=ctx, parameter_overrides={'bag_path': str(bag_path)},
                 custom_data={'vla_biped.case': str(case),
-                             'vla_biped.duration_s': repr(duration_s)})
+                             'vla_biped.duration_s': repr(duration_s),
+                             'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d)})
         node_names = ctx.node_names()
         topic_list = ctx.topic_list()
         dt = plant.dt_ns
