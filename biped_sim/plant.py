@@ -126,14 +126,12 @@ def make_geo(model: Model, tree: KinematicTree, stops: list[StopSpec]):
     pad = C.MAX_STOPS - len(idx)
     check_body = list(range(2, tree.n))
     check_off = [np.zeros(3)] * len(check_body)
-    hand_len = cfg.links["hand"].length
     for hb in (13, 16):
         check_body.append(hb)
         check_off.append(tree.com[hb] * 2.0)  # fingertip: the COM is at half the hand
     head_b, head_off = tree.point("head_top")
     check_body.append(head_b)
     check_off.append(np.array(head_off))
-    del hand_len
     return C.Geo(
         foot_body=np.int64(7), sup_body=np.int64(1), pts_free=np.ascontiguousarray(pts_free),
         pts_sup=np.ascontiguousarray(pts_sup), foot_len=float(cfg.choice("foot_length")),

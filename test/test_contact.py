@@ -107,7 +107,7 @@ def test_sliding_block_decelerates_at_mu_k_g_and_sticks():
     v0 = 1.5
     q, qd = np.zeros(2), np.array([v0, 0.0])
     E0 = 0.5 * m * v0 ** 2
-    t_stop = v0 / (0.7 * G)
+    t_stop = v0 / (0.7 * G)                 # the slip reversal event must come at this time
     for _ in range(int(0.1 / 2e-4)):
         run.step(q, qd, [0.0, 0.0])
     assert qd[0] == pytest.approx(v0 - 0.7 * G * 0.1, rel=1e-10)
@@ -117,9 +117,10 @@ def test_sliding_block_decelerates_at_mu_k_g_and_sticks():
     assert qd[0] == 0.0
     t_event = [t for k, t in run.events if k == "support_stick"]
     assert len(t_event) == 1
+    steps_before = int(t_stop / 2e-4)
+    assert t_event[0] == pytest.approx(t_stop - steps_before * 2e-4, abs=1e-9)  # located inside its step
     # the energy went into floor friction
     assert run.books[C.B_FRIC] == pytest.approx(E0, rel=1e-9)
-    del t_stop
 
 
 def _dropped_rod():
