@@ -89,6 +89,22 @@ def settle_time(res: LoopResult, *, window_steps: int = 4, tol: float = 0.05) ->
     return None
 
 
+def write_run_tables(out: Path, log, step_rows, events) -> None:
+    """gait_timeline.txt, steps.csv and events.csv of a run (a walk, or a bag's replay)."""
+    with open(out / "gait_timeline.txt", "w") as fh:
+        for t, name in gait_timeline(log):
+            fh.write(f"{t:10.4f}  {name}\n")
+    with open(out / "steps.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["step", "time_s", "step_time_s", "step_length_m"])
+        w.writeheader()
+        w.writerows(step_rows)
+    with open(out / "events.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_ns", "kind", "side", "detail"])
+        for e in events:
+            w.writerow([e.t_ns, e.kind, e.side, e.detail])
+
+
 def write_outputs(out: Path, summary: dict, res: LoopResult, *, plots_on: bool = True) -> list[str]:
     """summary.json, gait_timeline.txt, steps.csv, events.csv and the plots under ``out``."""
     out = Path(out)
@@ -97,18 +113,7 @@ def write_outputs(out: Path, summary: dict, res: LoopResult, *, plots_on: bool =
     split = settle_time(res)
     summary = dict(summary, settle_time_s=split)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    with open(out / "gait_timeline.txt", "w") as fh:
-        for t, name in gait_timeline(res.log):
-            fh.write(f"{t:10.4f}  {name}\n")
-    with open(out / "steps.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["step", "time_s", "step_time_s", "step_length_m"])
-        w.writeheader()
-        w.writerows(rows)
-    with open(out / "events.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t_ns", "kind", "side", "detail"])
-        for e in res.plant.events:
-            w.writerow([e.t_ns, e.kind, e.side, e.detail])
+    write_run_tables(out, res.log, rows, res.plant.events)
     files = ["summary.json", "gait_timeline.txt", "steps.csv", "events.csv"]
     if plots_on:
         files += plots.write_run_plots(out, res.log, rows, split_t=split, model=res.plant.model)

@@ -30,15 +30,12 @@ def _fail(msg: str, code: int = EXIT_USAGE) -> int:
 
 
 def _writable_dir(path) -> Path | None:
-    p = Path(path)
+    """The output directory, created, or None when it cannot be written (the walk's check)."""
+    from biped_control.cli import UsageError, _writable_dir as check
     try:
-        p.mkdir(parents=True, exist_ok=True)
-        probe = p / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError:
+        return check(str(path))
+    except UsageError:
         return None
-    return p
 
 
 def _run_name(path: Path) -> str:

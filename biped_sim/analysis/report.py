@@ -60,7 +60,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from biped_control.loop import L_PABS, L_PELVY, L_PPOS, L_Q8, L_QD8, L_T, LOG_NAMES
-from biped_control.summary import SUMMARY_FIELDS, gait_timeline, step_table
+from biped_control.summary import SUMMARY_FIELDS, step_table
 from biped_control.walk import settle_time
 
 from .floquet import cycle_spread, fit_return_map, transient_length
@@ -342,18 +342,8 @@ def write_report(out, rep: Replay, *, plots_on: bool = True, model=None) -> dict
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "stability.json").write_text(json.dumps(stab, indent=2) + "\n")
     (out / "analysis.json").write_text(json.dumps(analysis_info(rep), indent=2, default=str) + "\n")
-    with open(out / "gait_timeline.txt", "w") as fh:
-        for t, name in gait_timeline(rep.log):
-            fh.write(f"{t:10.4f}  {name}\n")
-    with open(out / "steps.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["step", "time_s", "step_time_s", "step_length_m"])
-        w.writeheader()
-        w.writerows(rows)
-    with open(out / "events.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t_ns", "kind", "side", "detail"])
-        for e in rep.events:
-            w.writerow([e.t_ns, e.kind, e.side, e.detail])
+    from biped_control.walk import write_run_tables
+    write_run_tables(out, rep.log, rows, rep.events)
     np.savez_compressed(out / "series.npz", log=series_of(rep.log, rep.dt_ns), columns=np.array(LOG_NAMES[:LOG_COLS]),
                         split_t=np.nan if split_time(stab, summary) is None else split_time(stab, summary))
     files = ["summary.json", "stability.json", "analysis.json", "gait_timeline.txt", "steps.csv", "events.csv",
