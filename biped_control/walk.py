@@ -59,6 +59,9 @@ def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, s
     cfg = cfg if cfg is not None else load_model(spec.config)
     model = model_from_config(cfg)
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
+    # one period first, so that loading (or, after an install, compiling) the kernels is
+    # not counted in the run's wall time and real-time factor
+    ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns).run()
     loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)))
     t0 = time.perf_counter()
     res: LoopResult = loop.run(progress=progress, stop_requested=stop_requested)
@@ -123,7 +126,7 @@ def write_outputs(out: Path, summary: dict, res: LoopResult, *, plots_on: bool =
 def one_line(summary: dict) -> str:
     s = summary
     state = (f"FELL at {s['fall_time_s']:.2f} s ({s['fall_reason']})" if s["fell"]
-             else ("interrupted" if s["interrupted"] else "walked"))
+             else ("interrupted" if s["interrupted"] else "no fall"))
     return (f"case {s['case']} (Kp_z={s['kpz']:g}, D={s['d']:g}): {state}; {s['simulated_time_s']:.2f} s, "
             f"{s['steps']} steps, {s['forward_progress_m']:.2f} m, step {s['step_length_m']:.3f} m, "
             f"{s['velocity_mps']:.3f} m/s, E_in {s['input_energy_j']:.0f} J, eta {s['energy_utilization'] or 0:.3f}, "
