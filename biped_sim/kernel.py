@@ -399,39 +399,32 @@ def rk4_step(kt, q, qd, tau, free, friction, dt, ws, books):
     for i in range(n):
         if locked[i]:
             qd[i] = 0.0
-    if not _accel(kt, q, qd, tau, free, friction, ws, acc):
-        return False
-    p1 = _powers(kt, qd, tau, friction)
+    ks = (k1, k2, k3, k4)
+    wts = (1.0, 2.0, 2.0, 1.0)
+    e_in = 0.0
+    e_visc = 0.0
     for i in range(n):
-        k1[0, i] = qd[i]
-        k1[1, i] = acc[i]
-        qs[i] = q[i] + 0.5 * dt * qd[i]
-        qds[i] = qd[i] + 0.5 * dt * acc[i]
-    if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
-        return False
-    p2 = _powers(kt, qds, tau, friction)
-    for i in range(n):
-        k2[0, i] = qds[i]
-        k2[1, i] = acc[i]
-        qs[i] = q[i] + 0.5 * dt * qds[i]
-        qds[i] = qd[i] + 0.5 * dt * acc[i]
-    if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
-        return False
-    p3 = _powers(kt, qds, tau, friction)
-    for i in range(n):
-        k3[0, i] = qds[i]
-        k3[1, i] = acc[i]
-        qs[i] = q[i] + dt * qds[i]
-        qds[i] = qd[i] + dt * acc[i]
-    if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
-        return False
-    p4 = _powers(kt, qds, tau, friction)
-    for i in range(n):
-        k4[0, i] = qds[i]
-        k4[1, i] = acc[i]
+        qs[i] = q[i]
+        qds[i] = qd[i]
+    for s in range(4):
+        # stage s at the state advanced by c_s dt along stage s-1 (c = 0, 1/2, 1/2, 1)
+        if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
+            return False
+        p_in, p_visc = _powers(kt, qds, tau, friction)
+        e_in += wts[s] * p_in
+        e_visc += wts[s] * p_visc
+        k = ks[s]
+        for i in range(n):
+            k[0, i] = qds[i]
+            k[1, i] = acc[i]
+        if s < 3:
+            h = dt if s == 2 else 0.5 * dt
+            for i in range(n):
+                qs[i] = q[i] + h * k[0, i]
+                qds[i] = qd[i] + h * k[1, i]
     h6 = dt / 6.0
-    books[0] += h6 * (p1[0] + 2.0 * p2[0] + 2.0 * p3[0] + p4[0])
-    books[1] += h6 * (p1[1] + 2.0 * p2[1] + 2.0 * p3[1] + p4[1])
+    books[0] += h6 * e_in
+    books[1] += h6 * e_visc
     for i in range(n):
         q[i] += h6 * (k1[0, i] + 2.0 * k2[0, i] + 2.0 * k3[0, i] + k4[0, i])
         qd[i] += h6 * (k1[1, i] + 2.0 * k2[1, i] + 2.0 * k3[1, i] + k4[1, i])
