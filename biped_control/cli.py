@@ -124,24 +124,30 @@ def sweep(cases, *, jobs: int, duration_s: float, config, out: Path, plots_on: b
         return list(ex.map(_sweep_one, work))
 
 
-def write_table(out: Path, rows: list[dict]) -> None:
+def _cell(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return "-" if v is None else ("yes" if v else "no")
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def write_table(out: Path, rows: list[dict], columns=TABLE_COLUMNS) -> list[str]:
+    """table.md (Table II style, pipes escaped) and table.csv of ``rows`` over ``columns``
+    ((key, header) pairs); used by ``biped sweep`` and ``biped compare``."""
     with open(out / "table.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow([k for k, _ in TABLE_COLUMNS])
+        w.writerow([k for k, _ in columns])
         for r in rows:
-            w.writerow([r.get(k) for k, _ in TABLE_COLUMNS])
+            w.writerow([r.get(k) for k, _ in columns])
 
-    def fmt(v):
-        if isinstance(v, bool) or v is None:
-            return "-" if v is None else ("yes" if v else "no")
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return str(v)
-    lines = ["| " + " | ".join(h for _, h in TABLE_COLUMNS) + " |",
-             "|" + "---|" * len(TABLE_COLUMNS)]
+    def esc(text):
+        return str(text).replace("|", "\\|")
+    lines = ["| " + " | ".join(esc(h) for _, h in columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
-        lines.append("| " + " | ".join(fmt(r.get(k)) for k, _ in TABLE_COLUMNS) + " |")
+        lines.append("| " + " | ".join(esc(_cell(r.get(k))) for k, _ in columns) + " |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
+    return ["table.md", "table.csv"]
 
 
 @command("sweep", "run several paper cases in parallel and write the Table II style table", _sweep_args)

@@ -447,29 +447,10 @@ def table_columns():
     return (("run", "run"),) + tuple(TABLE_COLUMNS) + STABILITY_COLUMNS
 
 
-def _fmt(v):
-    if isinstance(v, bool) or v is None:
-        return "-" if v is None else ("yes" if v else "no")
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
 def write_table(out: Path, rows: List[dict]) -> List[str]:
     """table.md (Table II style) and table.csv of ``rows`` (summary + stability fields + 'run')."""
-    cols = table_columns()
-    with open(out / "table.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow([k for k, _ in cols])
-        for r in rows:
-            w.writerow([r.get(k) for k, _ in cols])
-    def cell(text):
-        return str(text).replace("|", "\\|")
-    lines = ["| " + " | ".join(cell(h) for _, h in cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        lines.append("| " + " | ".join(cell(_fmt(r.get(k))) for k, _ in cols) + " |")
-    (out / "table.md").write_text("\n".join(lines) + "\n")
-    return ["table.md", "table.csv"]
+    from biped_control.cli import write_table as write_columns
+    return write_columns(out, rows, table_columns())
 
 
 __all__ = ["summary_of", "cycle_stability", "section_states", "write_report", "write_table", "step_rows",
