@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import os
@@ -12,6 +13,9 @@ from pathlib import Path
 
 from biped_sim.cli import command
 from biped_sim.config import load_model
+
+from biped_vision.errors import VisionConfigError
+from biped_vision.simulated import POLICIES, TARGETS, VisionSettings
 
 from .walk import WalkSpec, _StopFlag, one_line, progress_printer, run_walk, write_outputs
 
@@ -52,7 +56,47 @@ def _spec(args, cfg) -> WalkSpec:
     if case is not None and case not in cfg.cases:
         raise UsageError(f"unknown case {case!r}; the paper has cases {sorted(cfg.cases)}")
     return WalkSpec(case=case, kpz=args.kpz, d=args.d, duration_s=args.duration or 30.0,
-                    config=getattr(args, "config", None))
+                    config=getattr(args, "config", None), vision=_vision(args, cfg))
+
+
+_CAMERA_FLAGS = (("pixel_noise", "--pixel-noise"), ("frame_rate", "--frame-rate"), ("latency", "--latency"),
+                 ("vision_policy", "--vision-policy"), ("vision_target", "--vision-target"),
+                 ("vision_seed", "--vision-seed"))
+
+
+def _vision_args(p):
+    d = VisionSettings()
+    p.add_argument("--vision", choices=("ideal", "camera"), default="ideal",
+                   help="head-pose measurement: ideal (the true pose, the paper) or camera (simulated head camera "
+                        "+ model-based estimator)")
+    p.add_argument("--pixel-noise", type=float, metavar="PX", help=f"camera: pixel noise sigma (default {d.pixel_noise_px})")
+    p.add_argument("--frame-rate", type=float, metavar="HZ", help=f"camera: frames per second (default {d.frame_rate_hz:g})")
+    p.add_argument("--latency", type=float, metavar="S", help=f"camera: image-to-estimate latency (default {d.latency_s})")
+    p.add_argument("--vision-policy", choices=POLICIES, help="camera: hold the last estimate, or predict it with the "
+                                                             f"encoders (default {d.policy})")
+    p.add_argument("--vision-target", choices=TARGETS, help=f"camera: where the target is (default {d.target})")
+    p.add_argument("--vision-seed", type=int, help="camera: seed of the pixel noise (default 0)")
+
+
+def _vision(args, cfg) -> VisionSettings:
+    mode = getattr(args, "vision", "ideal")
+    given = [flag for attr, flag in _CAMERA_FLAGS if getattr(args, attr, None) is not None]
+    if mode != "camera":
+        if given:
+            raise UsageError(f"{', '.join(given)} {'needs' if len(given) == 1 else 'need'} --vision camera")
+        return VisionSettings()
+    d = VisionSettings()
+    pick = lambda attr, default: default if getattr(args, attr, None) is None else getattr(args, attr)
+    v = VisionSettings(mode="camera", pixel_noise_px=pick("pixel_noise", d.pixel_noise_px),
+                       frame_rate_hz=pick("frame_rate", d.frame_rate_hz), latency_s=pick("latency", d.latency_s),
+                       policy=pick("vision_policy", d.policy), target=pick("vision_target", d.target),
+                       seed=pick("vision_seed", d.seed))
+    try:
+        return v.validate(dt_ns=cfg.sampling_time_ns)
+    except VisionConfigError as exc:
+        flag = {"vision.pixel_noise_px": "--pixel-noise", "vision.frame_rate_hz": "--frame-rate",
+                "vision.latency_s": "--latency", "vision.seed": "--vision-seed"}.get(exc.field, exc.field)
+        raise UsageError(f"{flag}: {str(exc).split(': ', 1)[1]}") from None
 
 
 def _walk_args(p):
@@ -64,6 +108,7 @@ def _walk_args(p):
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-bag", action="store_true",
                    help="run the in-process loop (same results, faster) instead of the node graph with its bag")
+    _vision_args(p)
 
 
 def _fail(msg: str) -> int:
@@ -79,7 +124,11 @@ def cmd_walk(args) -> int:
         out = _writable_dir(args.out)
     except UsageError as exc:
         return _fail(str(exc))
-    print(f"walking: case {spec.case if spec.case is not None else '-'}, {spec.duration_s:g} s -> {out}",
+    v = spec.vision
+    vis = ("ideal vision" if not v.camera else
+           f"camera vision ({v.pixel_noise_px:g} px, {v.frame_rate_hz:g} Hz, {v.latency_s:g} s, {v.policy}, "
+           f"target {v.target})")
+    print(f"walking: case {spec.case if spec.case is not None else '-'}, {spec.duration_s:g} s, {vis} -> {out}",
           file=sys.stderr)
     with _StopFlag() as flag:
         if args.no_bag:
@@ -106,18 +155,20 @@ def _sweep_args(p):
     p.add_argument("--duration", type=float, help="simulated seconds per case (default 30)")
     p.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
     p.add_argument("--no-plots", action="store_true", help="skip per-case plots")
+    _vision_args(p)
 
 
 def _sweep_one(job):
-    case, duration, config, out, plots_on = job
-    spec = WalkSpec(case=case, duration_s=duration, config=config)
+    case, duration, config, out, plots_on, vision = job
+    spec = WalkSpec(case=case, duration_s=duration, config=config, vision=vision)
     summary, res = run_walk(spec)
     write_outputs(Path(out) / f"case{case}", summary, res, plots_on=plots_on)
     return summary
 
 
-def sweep(cases, *, jobs: int, duration_s: float, config, out: Path, plots_on: bool = True) -> list[dict]:
-    work = [(c, duration_s, config, str(out), plots_on) for c in cases]
+def sweep(cases, *, jobs: int, duration_s: float, config, out: Path, plots_on: bool = True,
+          vision: VisionSettings | None = None) -> list[dict]:
+    work = [(c, duration_s, config, str(out), plots_on, vision or VisionSettings()) for c in cases]
     if jobs <= 1:
         return [_sweep_one(w) for w in work]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -165,12 +216,13 @@ def cmd_sweep(args) -> int:
     if args.duration is not None and not args.duration > 0:
         return _fail(f"--duration must be positive, got {args.duration!r}")
     try:
+        vision = _vision(args, cfg)
         out = _writable_dir(args.out)
     except UsageError as exc:
         return _fail(str(exc))
     t0 = time.perf_counter()
     rows = sweep(cases, jobs=args.jobs, duration_s=args.duration or 30.0, config=getattr(args, "config", None),
-                 out=out, plots_on=not args.no_plots)
+                 out=out, plots_on=not args.no_plots, vision=vision)
     wall = time.perf_counter() - t0
     write_table(out, rows)
     for r in rows:
@@ -178,6 +230,71 @@ def cmd_sweep(args) -> int:
     print(f"sweep of {len(rows)} cases in {wall:.1f} s wall; wrote {out / 'table.md'} and table.csv",
           file=sys.stderr)
     (out / "sweep.json").write_text(json.dumps({"wall_s": wall, "cases": cases}, indent=2) + "\n")
+    return 0
+
+
+def _floats(text: str, flag: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise UsageError(f"{flag} is empty")
+    return vals
+
+
+def _robustness_args(p):
+    p.add_argument("--case", type=int, default=4, help="paper case (default 4)")
+    p.add_argument("--duration", type=float, default=8.0, help="simulated seconds per run (default 8)")
+    p.add_argument("--noise", default="0,0.5,1,2,4", help="pixel noise values [px] (default 0,0.5,1,2,4)")
+    p.add_argument("--latency", default="0,0.01,0.02,0.05,0.1", help="latencies [s] (default 0,0.01,0.02,0.05,0.1)")
+    p.add_argument("--frame-rate", default="100", help="frame rates [Hz] (default 100)")
+    p.add_argument("--vision-policy", choices=POLICIES, default="hold", help="hold | predict (default hold)")
+    p.add_argument("--vision-target", choices=TARGETS, default="ahead", help="ahead | overhead (default ahead)")
+    p.add_argument("--seeds", type=int, default=1, help="noise seeds per cell (default 1)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    p.add_argument("--out", default="runs/robustness", help="output directory (default runs/robustness)")
+
+
+@command("robustness", "walking success, step length and power over a grid of vision noise, latency and frame rate",
+         _robustness_args)
+def cmd_robustness(args) -> int:
+    from .robustness import run_study, write_study
+
+    cfg = load_model(getattr(args, "config", None))
+    try:
+        if args.case not in cfg.cases:
+            raise UsageError(f"unknown case {args.case!r}; the paper has cases {sorted(cfg.cases)}")
+        if not args.duration > 0 or args.seeds < 1 or args.jobs < 1:
+            raise UsageError(f"--duration, --seeds and --jobs must be positive, got {args.duration}, {args.seeds}, "
+                             f"{args.jobs}")
+        noises = _floats(args.noise, "--noise")
+        lats = _floats(args.latency, "--latency")
+        rates = _floats(args.frame_rate, "--frame-rate")
+        for px in noises:
+            for lat in lats:
+                for fr in rates:
+                    _vision(argparse.Namespace(vision="camera", pixel_noise=px, latency=lat, frame_rate=fr), cfg)
+        out = _writable_dir(args.out)
+    except UsageError as exc:
+        return _fail(str(exc))
+    t0 = time.perf_counter()
+
+    def progress(i, n):
+        el = time.perf_counter() - t0
+        print(f"  run {i}/{n}, {el:.0f} s elapsed", file=sys.stderr)
+
+    study = run_study(case=args.case, duration_s=args.duration, noises=noises, latencies=lats, frame_rates=rates,
+                      policy=args.vision_policy, target=args.vision_target, seeds=args.seeds, jobs=args.jobs,
+                      config=getattr(args, "config", None), progress=progress)
+    study["wall_s"] = round(time.perf_counter() - t0, 2)
+    files = write_study(out, study)
+    ok = sum(c["survived"] for c in study["cells"])
+    runs = sum(c["runs"] for c in study["cells"])
+    print(f"robustness: {ok}/{runs} camera runs survived {args.duration:g} s (ideal vision: "
+          f"{'survived' if study['reference']['survived'] else 'fell at %.2f s' % study['reference']['survival_s']}); "
+          f"{study['wall_s']:.0f} s wall")
+    print(f"wrote {', '.join(files)} in {out}", file=sys.stderr)
     return 0
 
 

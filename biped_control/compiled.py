@@ -91,13 +91,68 @@ def reference_k(q, W_p_root, t, t2, W_start, p, iv, ref_off, WR, Wp, out):
 def combined_torque_k(kt, q, W_p_root, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                       head_off, ref_off, ws, WR, Wp, row, tau):
     """tau (n,) of Eq. 24 into ``tau``; the true head pose from the state (ideal vision)."""
-    n = q.shape[0]
+    head = np.empty(3)
+    kinematic_head_k(kt, q, W_p_root, head_body, head_off, ws, WR, Wp, head)
+    torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
+                     head_off, ref_off, WR, Wp, row, tau)
+
+
+@nb.njit(**_JIT)
+def kinematic_head_k(kt, q, W_p_root, head_body, head_off, ws, WR, Wp, out):
+    """World head point (3,) [m] of the state (q, W_p_root) into ``out``; leaves the world
+    frames of ``q`` (root at the origin) in WR, Wp."""
     _joint_transforms(kt, q, ws.R, ws.ph)
     world_frames(kt, ws, WR, Wp)
-    head = np.empty(3)
-    point_world(WR, Wp, head_body, head_off, head)
+    point_world(WR, Wp, head_body, head_off, out)
     for r in range(3):
-        head[r] += W_p_root[r]
+        out[r] += W_p_root[r]
+
+
+@nb.njit(**_JIT)
+def combined_torque_est_k(kt, qc, W_est, vmode, vc, t, t2, W_start, support_right, free_floating, p, iv,
+                          head_body, head_off, ref_off, ws, WR, Wp, row, tau):
+    """Eq. 24 with the head point from the vision estimate (camera mode).
+
+    ``qc`` (n,): the controller's coordinates -- the joint angles and the support pivot
+    angle q1 of the state, the unmeasured slip y1 = qc[0] set to 0; ``W_est`` (3,) [m]: the
+    dead-reckoned world position of the support point (see
+    :class:`biped_control.head_feedback.HeadFeedback`).  ``vmode`` 1 (hold): the head point
+    is ``vc`` (the last estimate, world [m]); 2 (predict): the kinematic head point
+    ``W_est + FK(qc)`` plus the correction ``vc``.  psi's reference is formed from
+    ``W_est`` and ``qc`` like the ideal controller's from the true state.
+    """
+    head = np.empty(3)
+    kinematic_head_k(kt, qc, W_est, head_body, head_off, ws, WR, Wp, head)
+    if vmode == 1:
+        for r in range(3):
+            head[r] = vc[r]
+    else:
+        for r in range(3):
+            head[r] = head[r] + vc[r]
+    torque_at_head_k(kt, qc, W_est, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
+                     head_off, ref_off, WR, Wp, row, tau)
+
+
+@nb.njit(**_JIT)
+def support_shift_k(kt, q, b_new, off_new, b_old, off_old, ws, WR, Wp, out):
+    """World vector (3,) [m] from the old support point to the new one, both sole points of
+    the tree of ``q`` (joint angles only: the root position and slip cancel)."""
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, WR, Wp)
+    a = np.empty(3)
+    b = np.empty(3)
+    point_world(WR, Wp, b_new, off_new, a)
+    point_world(WR, Wp, b_old, off_old, b)
+    for r in range(3):
+        out[r] = a[r] - b[r]
+
+
+@nb.njit(**_JIT)
+def torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
+                     head_off, ref_off, WR, Wp, row, tau):
+    """tau (n,) of Eq. 24 for the head point ``head`` (3,) [m, world]; WR, Wp: the world
+    frames of ``q`` (root at the origin)."""
+    n = q.shape[0]
     ref = np.empty(3)
     reference_k(q, W_p_root, t, t2, W_start, p, iv, ref_off, WR, Wp, ref)
     force = np.empty(3)

@@ -4,7 +4,11 @@
 hybrid step, log) for thousands of steps per call and hands a step back to Python
 only when the plant must act (support exchange, repivot, fall), which
 :meth:`biped_sim.plant.Plant.finish_step` does exactly as for a single
-``Plant.step``.  The head pose is the true one (ideal vision, the paper's assumption).
+``Plant.step``.  The head pose is the true one (ideal vision, the paper's assumption), or
+with ``vision=VisionSettings(mode='camera', ...)`` the estimate of the simulated head camera
+(:mod:`biped_vision.simulated`) used as :mod:`biped_control.head_feedback` describes; the
+compiled loop then also stops at every frame capture and release, where Python runs the
+estimator, exactly as the ``vision`` and ``controller`` nodes do in the node graph.
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from biped_sim.tree import other
 from biped_sim.contact import world_frames
 from biped_sim.kernel import _joint_transforms
 
-from .compiled import I_REF, P_OFF, combined_torque_k, pack_params, reference_k, support_reference_k, tree_points
+from .compiled import (I_REF, P_OFF, combined_torque_est_k, combined_torque_k, kinematic_head_k, pack_params,
+                       reference_k, support_reference_k, support_shift_k, tree_points)
+from .head_feedback import HeadFeedback
 from .params import ControlParams
 
 # log columns (one row per sampling period, at the start of the period)
@@ -58,8 +64,11 @@ def mode_name(code: int) -> str:
 @nb.njit(**_JIT)
 def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_off, ref_off, support_right,
               t0_ns, dt_ns, n_steps, ws, cw, fb, books, ev, evn, forces, ev_all, ev_all_n, log, log_n, tau,
-              WR, Wp, row):
+              WR, Wp, row, vmode, vW, vc, qc):
     """Up to ``n_steps`` closed-loop steps from ``t0_ns``.  ``ctl`` = [t2 [s], W_start (3)].
+    ``vmode`` 0: ideal vision (the true head point); 1, 2: the camera estimate as
+    ``combined_torque_est_k`` takes it (``vW`` the dead-reckoned support point, ``vc`` the
+    head point or correction, ``qc`` (n,) scratch for the controller's coordinates).
 
     Returns (code, k, used): k complete steps done; if code != R_DONE, step k was
     stopped by the plant after ``used`` seconds and must be finished by the caller with
@@ -72,8 +81,18 @@ def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_of
         t_ns = t0_ns + k * dt_ns
         t = t_ns * 1e-9
         free_floating = mode[C.M_CT] == 0 and mode[C.M_CH] == 0
-        combined_torque_k(kt, q, W_p_root, t, ctl[0], W_start, support_right, free_floating, p, iv, head_body,
-                          head_off, ref_off, ws, WR, Wp, row, tau)
+        if vmode == 0:
+            combined_torque_k(kt, q, W_p_root, t, ctl[0], W_start, support_right, free_floating, p, iv,
+                              head_body, head_off, ref_off, ws, WR, Wp, row, tau)
+        else:
+            for j in range(n):
+                qc[j] = q[j]
+            qc[0] = 0.0
+            combined_torque_est_k(kt, qc, vW, vmode, vc, t, ctl[0], W_start, support_right, free_floating, p,
+                                  iv, head_body, head_off, ref_off, ws, WR, Wp, row, tau)
+            # the log is of the true state
+            _joint_transforms(kt, q, ws.R, ws.ph)
+            world_frames(kt, ws, WR, Wp)
         # log the state at the start of the period (frames are current from the controller)
         log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n)
         evn[0] = 0
@@ -145,14 +164,17 @@ class LoopResult:
     plant: Plant
     log: np.ndarray
     interrupted: bool = False
+    vision: dict | None = None
 
 
 class ClosedLoop:
-    """Plant + combined controller for one case or explicit gains."""
+    """Plant + combined controller for one case or explicit gains; ``vision``: a
+    :class:`biped_vision.simulated.VisionSettings` (default: ideal)."""
 
     CHUNK = 5000
 
-    def __init__(self, model: Model, params: ControlParams, *, duration_ns: int, log_capacity: int | None = None):
+    def __init__(self, model: Model, params: ControlParams, *, duration_ns: int, log_capacity: int | None = None,
+                 vision=None):
         self.model = model
         self.params = params
         self.plant = Plant(model)
@@ -170,6 +192,22 @@ class ClosedLoop:
         self._WR = np.zeros((18, 3, 3))
         self._Wp = np.zeros((18, 3))
         self._row = np.zeros(18)
+        self._qc = np.zeros(18)
+        self._vW = np.zeros(3)
+        self._vc = np.zeros(3)
+        self._vmode = np.int64(0)
+        self.vision = None          # biped_vision.simulated.SimulatedVision (camera mode)
+        self.feedback = None        # HeadFeedback (camera mode)
+        if vision is not None and vision.camera:
+            from biped_vision.simulated import SimulatedVision
+
+            pl = self.plant
+            self.vision = SimulatedVision(vision, dt_ns=dt)
+            self.feedback = HeadFeedback(policy=vision.policy,
+                                         W_support0=pl.W_p_root + np.array([0.0, pl.q[0], 0.0]))
+            self._next_vision = 0
+            self._sync_feedback()
+        self._root = self.plant.root
         self._refresh_tree()
         # the first reference: the support foot's point at t = 0 (t2 = 0), no slide
         self.ctl[0] = 0.0
@@ -179,17 +217,34 @@ class ClosedLoop:
         pl = self.plant
         self.head_body, self.head_off, self.ref_off = tree_points(pl.tree, self.params)
 
+    def _controller_state(self):
+        """(q, W_p_root) as the controller sees them: the true state, or in camera mode the
+        coordinates without the slip and the dead-reckoned support point."""
+        pl = self.plant
+        if self.feedback is None:
+            return pl.q, pl.W_p_root
+        self._qc[:] = pl.q
+        self._qc[0] = 0.0
+        return self._qc, self.feedback.W_est
+
+    def _sync_feedback(self):
+        fb = self.feedback
+        self._vW[:] = fb.W_est
+        self._vc[:] = fb.vc
+        self._vmode = np.int64(fb.vmode)
+
     def _reference_now(self, *, sliding: bool = True) -> np.ndarray:
         """psi's reference now: the sliding one, or the support foot's own point."""
         pl = self.plant
-        _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
+        q, W = self._controller_state()
+        _joint_transforms(pl.kt, q, pl.ws.R, pl.ws.ph)
         world_frames(pl.kt, pl.ws, self._WR, self._Wp)
         out = np.zeros(3)
         if sliding:
-            reference_k(pl.q, pl.W_p_root, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
+            reference_k(q, W, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
                         self.ref_off, self._WR, self._Wp, out)
         else:
-            support_reference_k(pl.q, pl.W_p_root, self.iv[I_REF], self.ref_off, self.p[P_OFF], self._WR,
+            support_reference_k(q, W, self.iv[I_REF], self.ref_off, self.p[P_OFF], self._WR,
                                 self._Wp, out)
         return out
 
@@ -197,6 +252,45 @@ class ClosedLoop:
         # psi's reference slides from where it is now (on the old support) to the new support
         self.ctl[1:4] = self._reference_now()
         self.ctl[0] = t_ns * 1e-9
+
+    def _after_step(self):
+        """Camera mode: a change of support point moves the dead-reckoned one (encoders)."""
+        pl = self.plant
+        if pl.root != self._root:
+            if self.feedback is not None:
+                old = self._root
+                b_new, off_new = pl.tree.point(f"{pl.root.side}_{pl.root.pivot}")
+                b_old, off_old = pl.tree.point(f"{old.side}_{old.pivot}")
+                q, _ = self._controller_state()
+                shift = np.zeros(3)
+                support_shift_k(pl.kt, q, np.int64(b_new), np.array(off_new, dtype=float), np.int64(b_old),
+                                np.array(off_old, dtype=float), pl.ws, self._WR, self._Wp, shift)
+                self.feedback.on_support_change(shift)
+                self._sync_feedback()
+            self._root = pl.root
+
+    def _vision_now(self):
+        """Camera mode, at a capture or release instant (start of the period): the kinematic
+        head point for predict, and the camera's update with the true head pose (as the plant
+        node publishes it on /head_pose/ground_truth).  Returns the released estimate."""
+        from biped_sim.nodes.plant_node import point_world as point_world_py
+        from biped_sim.nodes.wire import matrix_from_quat, quat_from_matrix
+
+        pl = self.plant
+        t = pl.t_ns
+        hb = int(self.head_body)
+        if self.vision.is_capture(t):
+            q, W = self._controller_state()
+            K = np.zeros(3)
+            kinematic_head_k(pl.kt, q, W, np.int64(hb), self.head_off, pl.ws, self._WR, self._Wp, K)
+            self.feedback.record_kinematic_head(t, K)
+        _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
+        world_frames(pl.kt, pl.ws, self._WR, self._Wp)
+        head = point_world_py(self._WR, self._Wp, hb, self.head_off, pl.W_p_root)
+        R = matrix_from_quat(quat_from_matrix(self._WR[hb]))
+        est = self.vision.update(t_ns=t, W_R_H=R, W_p_H=np.array(head))
+        self._next_vision = self.vision.next_call_ns(t)
+        return est
 
     def _collect(self):
         pl = self.plant
@@ -224,38 +318,58 @@ class ClosedLoop:
             n = min(self.CHUNK, (self.duration_ns - pl.t_ns) // pl.dt_ns)
             if n <= 0:
                 break
+            est = None
+            if self.vision is not None:
+                if pl.t_ns >= self._next_vision:
+                    # the estimate released now is used from the next period on, as in the
+                    # node graph (the vision node answers the state of this period)
+                    est = self._vision_now()
+                    n = 1
+                else:
+                    n = min(n, (self._next_vision - pl.t_ns) // pl.dt_ns)
             if pl._pending_exchange:
                 # a deferred exchange (min_step_time) is checked by Plant.finish_step at the
                 # end of every step: step one period at a time through it, like Plant.step
                 tau = np.zeros(18)
-                combined_torque_k(pl.kt, pl.q, pl.W_p_root, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4],
-                                  pl.root.side == "right", pl._mode[C.M_CT] == 0 and pl._mode[C.M_CH] == 0,
-                                  self.p, self.iv, np.int64(self.head_body), self.head_off, self.ref_off, pl.ws,
-                                  self._WR, self._Wp, self._row, tau)
+                q, W = self._controller_state()
+                args = (pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4], pl.root.side == "right",
+                        pl._mode[C.M_CT] == 0 and pl._mode[C.M_CH] == 0, self.p, self.iv, np.int64(self.head_body),
+                        self.head_off, self.ref_off, pl.ws, self._WR, self._Wp, self._row, tau)
+                if self.vision is None:
+                    combined_torque_k(pl.kt, q, W, *args)
+                else:
+                    combined_torque_est_k(pl.kt, q, W, self._vmode, self._vc, *args)
+                    _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
+                    world_frames(pl.kt, pl.ws, self._WR, self._Wp)
                 log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl._mode, pl.W_p_root, np.int64(self.head_body),
                          self.head_off, pl.root.side == "right", np.int64(pl.t_ns), self._WR, self._Wp, self.log,
                          self._log_n)
                 pl.step(tau=tau)
                 self._refresh_tree()
-                if progress is not None:
-                    progress(pl.t_ns)
-                continue
-            code, k, used = run_chunk(
-                pl.kt, pl.geo, pl.q, pl.qd, pl._mode, pl._fs, pl.W_p_root, self.ctl, self.p, self.iv,
-                np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
-                np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, pl._free_buf, pl._books, pl._ev,
-                pl._evn, pl._forces, self._ev_all, self._ev_all_n, self.log, self._log_n, self._tau,
-                self._WR, self._Wp, self._row)
-            pl.t_ns += int(k) * pl.dt_ns
-            self._collect()
-            if code != C.R_DONE:
-                pl.finish_step(code=int(code), used=float(used), tau=self._tau.copy())
-                self._refresh_tree()
             else:
-                pl._sync_books()
-            pl._last_finite = (pl.q.copy(), pl.qd.copy())
-
+                code, k, used = run_chunk(
+                    pl.kt, pl.geo, pl.q, pl.qd, pl._mode, pl._fs, pl.W_p_root, self.ctl, self.p, self.iv,
+                    np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
+                    np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, pl._free_buf, pl._books,
+                    pl._ev, pl._evn, pl._forces, self._ev_all, self._ev_all_n, self.log, self._log_n, self._tau,
+                    self._WR, self._Wp, self._row, self._vmode, self._vW, self._vc, self._qc)
+                pl.t_ns += int(k) * pl.dt_ns
+                self._collect()
+                if code != C.R_DONE:
+                    pl.finish_step(code=int(code), used=float(used), tau=self._tau.copy())
+                    self._refresh_tree()
+                else:
+                    pl._sync_books()
+                pl._last_finite = (pl.q.copy(), pl.qd.copy())
+            self._after_step()
+            if est is not None and not est.lost:
+                self.feedback.on_estimate(est.t_ns, est.W_p_H)
+                self._sync_feedback()
             if progress is not None:
                 progress(pl.t_ns)
         pl._sync_books()
-        return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])].copy(), interrupted=interrupted)
+        if self.vision is not None and not interrupted and pl.t_ns >= self._next_vision:
+            # the camera also sees the final state (as the vision node does): statistics only
+            self._vision_now()
+        return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])].copy(), interrupted=interrupted,
+                          vision=self.vision.stats() if self.vision is not None else None)

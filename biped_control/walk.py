@@ -7,11 +7,12 @@ import json
 import signal
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from biped_sim.config import ModelConfig, load_model
 from biped_sim.model import model_from_config
+from biped_vision.simulated import VisionSettings
 
 from . import plots
 from .loop import ClosedLoop, LoopResult
@@ -27,6 +28,7 @@ class WalkSpec:
     d: float | None = None
     duration_s: float = 30.0
     config: str | None = None
+    vision: VisionSettings = field(default_factory=VisionSettings)
 
 
 class _StopFlag:
@@ -61,13 +63,14 @@ def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, s
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
     # one period first, so that loading (or, after an install, compiling) the kernels is
     # not counted in the run's wall time and real-time factor
-    ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns).run()
-    loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)))
+    ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns, vision=spec.vision).run()
+    loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)), vision=spec.vision)
     t0 = time.perf_counter()
     res: LoopResult = loop.run(progress=progress, stop_requested=stop_requested)
     wall = time.perf_counter() - t0
     summary = summarize(res.plant, res.log, case=spec.case, kpz=params.kp[2], d=params.d,
                         duration_s=spec.duration_s, wall_time_s=wall, interrupted=res.interrupted)
+    summary["vision"] = res.vision if res.vision is not None else spec.vision.as_dict()
     return summary, res
 
 

@@ -179,7 +179,30 @@ def _vision(model: Model, quick: bool) -> dict:
         return {"vision_estimate_us": None}
     us = time_estimate_us(500 if quick else 2000)
     # at a 100 Hz frame rate one estimate per 50 sampling periods: its share of a step
-    return {"vision_estimate_us": round(us, 3), "vision_us_per_step_at_100hz": round(us / 50, 3)}
+    out = {"vision_estimate_us": round(us, 3), "vision_us_per_step_at_100hz": round(us / 50, 3)}
+    # the whole cost of camera vision in the closed loop (estimator, the stops of the
+    # compiled loop at every capture and release, Python per frame): the in-process walk's
+    # real-time factor with the camera against ideal vision, same case and duration
+    import time
+
+    from biped_control.loop import ClosedLoop
+    from biped_control.params import control_params
+    from biped_vision.simulated import VisionSettings
+
+    params = control_params(model.config, case=4)
+    cam = VisionSettings(mode="camera", target="overhead")
+    dur = 1_000_000_000 if quick else 4_000_000_000
+    rtf = {}
+    for name, v in (("ideal", None), ("camera", cam)):
+        ClosedLoop(model, params, duration_ns=20_000_000, vision=v).run()      # load the compiled code
+        loop = ClosedLoop(model, params, duration_ns=dur, vision=v)
+        t0 = time.perf_counter()
+        res = loop.run()
+        rtf[name] = res.plant.t_ns * 1e-9 / (time.perf_counter() - t0)
+    out.update(walk_camera_real_time_factor=round(rtf["camera"], 3),
+               walk_ideal_real_time_factor=round(rtf["ideal"], 3),
+               walk_camera_speed_ratio=round(rtf["camera"] / rtf["ideal"], 3))
+    return out
 
 
 @figure("graph")

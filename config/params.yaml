@@ -26,11 +26,17 @@ controller:
     case: 4                    # paper case 1-5 (0 = explicit gains kpz and d)
     kpz: -1.0                  # [N/m] Visual Lifting gain Kp_z (-1 = the case's)
     d: -1.0                    # feedforward gain D (-1 = the case's)
-    head_source: vision        # vision (/head_pose) | state (ignore the measurement)
+    head_source: vision        # vision (/head_pose of each state) | estimate (camera: newest estimate) | state
+    estimate_policy: hold      # head_source estimate: hold the last estimate | predict it with the encoders
 
 vision:
   ros__parameters:
-    mode: ideal                # ideal: the true head pose (the paper's assumption)
+    mode: ideal                # ideal: the true head pose (the paper's assumption) | camera
+    pixel_noise_px: 0.5        # camera: pixel noise sigma [px]
+    frame_rate_hz: 100.0       # camera: 1 / frame_rate a multiple of the sampling time
+    latency_s: 0.02            # camera: image to estimate [s]
+    seed: 0                    # camera: seed of the pixel noise
+    target: ahead              # camera: ahead (board 3 m ahead) | overhead (ceiling board)
 
 robot_state_publisher:
   ros__parameters:

@@ -57,6 +57,7 @@ def in_process(model, params, duration_ns):
         res = loop.run(progress=lambda t: taus.append(loop._tau.copy()))
         s = summarize(res.plant, res.log, case=5, kpz=params.kp[2], d=params.d,
                       duration_s=duration_ns / 1e9, wall_time_s=1.0)
+        s['vision'] = {'mode': 'ideal'}       # as run_walk adds it (ideal vision)
         out.append((_nowall(s), res.log, np.array(taus)))
     (s0, log0, _), (s1, log1, taus1) = out
     assert s0 == s1 and np.array_equal(log0, log1)

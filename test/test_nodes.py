@@ -187,7 +187,14 @@ def test_bad_params_file_names_the_parameter(model, tmp_path):
     with pytest.raises(ParamError, match="control_period.*multiple"):
         run_graph(model, params, 10**7, None, record=False, control_period_s=3e-4)
     with pytest.raises(ParamError, match="'mode'"):
-        VisionNode(context=EmbeddedContext([]), parameter_overrides={'mode': 'camera'})
+        VisionNode(context=EmbeddedContext([]), parameter_overrides={'mode': 'lidar'})
+    with pytest.raises(ParamError, match="'frame_rate_hz'.*multiple of the sampling time") as e:
+        VisionNode(context=EmbeddedContext([]), model=model,
+                   parameter_overrides={'mode': 'camera', 'frame_rate_hz': 30.0})
+    assert e.value.name == 'frame_rate_hz'
+    with pytest.raises(ParamError, match="'estimate_policy'"):
+        ControllerNode(context=EmbeddedContext([]), model=model,
+                       parameter_overrides={'head_source': 'estimate', 'estimate_policy': 'guess'})
     with pytest.raises(ParamError, match='case'):
         ControllerNode(context=EmbeddedContext([]), model=model,
                        parameter_overrides={'case': 9})

@@ -77,7 +77,8 @@ REQUIRED_TOPICS = ('/clock', '/joint_states', '/support/joint_states', '/energy'
 #: event yet in a truncated bag)
 NONEMPTY_TOPICS = ('/joint_states', '/support/joint_states', '/energy', '/gait/footstep', '/gait/mode')
 #: topics used where present: head heights, the Poincare section, model checks
-OPTIONAL_TOPICS = ('/head_pose/ground_truth', '/gait/exchange_state', '/robot_description', '/tf')
+OPTIONAL_TOPICS = ('/head_pose/ground_truth', '/gait/exchange_state', '/robot_description', '/tf',
+                   '/head_pose/status')
 #: /gait/events kinds the plant node adds to the plant's own events (not in Plant.events)
 NODE_EVENT_KINDS = ('run_end', 'command_timeout', 'bad_command')
 
@@ -167,6 +168,10 @@ class Replay:
     read: ReadInfo
     notes: List[str] = field(default_factory=list)
     model_check: Dict[str, object] = field(default_factory=dict)
+    #: the vision node's /head_pose/status reports: the ``vision_mode`` values (mode and
+    #: camera settings), and the number of ``frame_lost`` reports
+    vision_status: Dict[str, str] = field(default_factory=dict)
+    lost_frames: int = 0
 
     @property
     def fall(self) -> Optional[BagEvent]:
@@ -601,6 +606,8 @@ class BagReader:
         self.schemas: Dict[int, str] = {}
         self.custom_data: Dict[str, str] = dict((self.meta or {}).get('custom_data') or {})
         self._mcap_meta_custom: Dict[str, str] = {}
+        self.vision_status: Dict[str, str] = {}
+        self.lost_frames = 0
         self.js, self.sup, self.head = _Stream(), _Stream(), _Stream()
         self.log = _Growing(LOG_COLS)
         self.qlog = _Growing(L_LEN)
@@ -768,6 +775,12 @@ class BagReader:
                 self.modes.append((lt, m.data))
         elif topic == '/robot_description':
             self.urdf = m.data
+        elif topic == '/head_pose/status':
+            if m.name == 'vision_mode':
+                self.vision_status = {kv.key: kv.value for kv in m.values}
+                self.vision_status['mode'] = m.message
+            elif m.name == 'frame_lost':
+                self.lost_frames += 1
         elif topic == '/tf':
             for tr in m.transforms:
                 if tr.header.frame_id == 'world' and tr.child_frame_id == 'pelvis':
@@ -1128,7 +1141,8 @@ class BagReader:
                      t_end_ns=int(t_end), t_last_state_ns=t_last, events=events, node_events=node_events,
                      footsteps=sorted(self.footsteps, key=lambda f: f[0]), exchanges=sorted(self.exchanges, key=lambda x: x.t_ns),
                      modes=modes, energy=energy, energy_log_time_ns=e_lt, read=self.read,
-                     notes=list(self.notes))
+                     notes=list(self.notes), vision_status=dict(self.vision_status),
+                     lost_frames=self.lost_frames)
         self._model_check(rep)
         if rep.run_end is None and not self.read.truncated:
             rep.notes.append('no run_end status on /gait/events: the end of the run is not in the bag '

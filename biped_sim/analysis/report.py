@@ -99,6 +99,30 @@ def step_rows(rep: Replay) -> List[dict]:
     return step_table(_steps_of(rep))
 
 
+def vision_of(rep: Replay) -> dict:
+    """The walk summary's ``vision`` from the bag: the vision node's mode and settings
+    (``/head_pose/status``) and, for the camera, the frames delivered and lost (the
+    estimator's error statistics are the walk's; the bag holds /head_pose and
+    /head_pose/ground_truth to compute them).  A bag without the status: ``mode`` null."""
+    st = rep.vision_status
+    if not st:
+        return {"mode": None}
+    if st.get("mode") != "camera":
+        return {"mode": st.get("mode")}
+    out = {"mode": "camera"}
+    conv = {"pixel_noise_px": float, "frame_rate_hz": float, "latency_s": float, "seed": int}
+    for k in ("pixel_noise_px", "frame_rate_hz", "latency_s", "policy", "seed", "target"):
+        if k in st:
+            try:
+                out[k] = conv.get(k, str)(st[k])
+            except ValueError:
+                out[k] = st[k]
+    good = rep.read.counts.get('/head_pose', 0)
+    out["frames"] = good + rep.lost_frames
+    out["lost_frames"] = rep.lost_frames
+    return out
+
+
 def summary_of(rep: Replay) -> dict:
     """The walk summary (SUMMARY_FIELDS + settle_time_s) from the replay; see the module doc."""
     log = rep.log
@@ -151,6 +175,7 @@ def summary_of(rep: Replay) -> dict:
     }
     out = {k: (float(v) if isinstance(v, np.floating) else v) for k, v in out.items()}
     assert tuple(out) == SUMMARY_FIELDS
+    out["vision"] = vision_of(rep)
     out["settle_time_s"] = settle_time(SimpleNamespace(plant=_steps_of(rep)))
     notes = run_notes(rep)
     if notes:

@@ -13,11 +13,17 @@ A thin adapter over the compiled controller of the in-process loop
   pre-exchange state of ``/gait/exchange_state`` exactly as ``ClosedLoop._on_exchange``
   does (``reference_k`` with the tree of that state, at the time of the period in progress);
   at the first state: the reference of the initial state, as ``ClosedLoop.__init__``;
-* the head point: from the vision node's ``/head_pose``.  The compiled function computes the
+* the head point: from the vision node's ``/head_pose``.  ``head_source: vision`` (ideal
+  vision): the measurement of the same stamp is awaited; the compiled function computes the
   true head point from the state; with ideal vision the measurement is bit-identical to it
   and the torque is used as is; a different measurement adds the exact Visual Lifting term
   of the difference, J_h^T K_p (head_state - head_measured) (world-parallel axes; for
   head-fixed axes rotated by the head orientation of the state model).
+  ``head_source: estimate`` (camera vision): the newest estimate received is used, with the
+  dead-reckoned support point and without the slip, as
+  :class:`biped_control.head_feedback.HeadFeedback` describes (``estimate_policy`` hold |
+  predict); ``combined_torque_est_k`` is called with exactly the inputs the in-process loop
+  (``ClosedLoop(vision=...)``) gives it.
 
 It answers every state set {``/joint_states``, ``/support/joint_states``, ``/head_pose``}
 of one stamp that falls on a control instant with one ``/effort_controller/commands``
@@ -35,8 +41,10 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from biped_control.compiled import (I_REF, P_OFF, REF_KINDS, combined_torque_k, pack_params,
-                                    reference_k, support_reference_k, tree_points)
+from biped_control.compiled import (I_REF, P_OFF, REF_KINDS, combined_torque_est_k,
+                                    combined_torque_k, kinematic_head_k, pack_params, reference_k,
+                                    support_reference_k, support_shift_k, tree_points)
+from biped_control.head_feedback import HeadFeedback
 from biped_control.errors import ControlError
 from biped_control.params import ControlParams, control_params
 from biped_sim import contact as C
@@ -51,7 +59,8 @@ from .plant_node import control_steps, model_for, point_world
 from .wire import Wire
 
 SIGNS = ('t2', 't3', 't5', 't6', 't7', 'w8')
-HEAD_SOURCES = ('vision', 'state')
+HEAD_SOURCES = ('vision', 'estimate', 'state')
+ESTIMATE_POLICIES = ('hold', 'predict')
 _CMD_DIMS = [('joints', len(T.JOINT_NAMES), len(T.JOINT_NAMES))]
 
 
@@ -103,6 +112,16 @@ class ControllerNode(NodeBase):
         if self.head_source not in HEAD_SOURCES:
             raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'head_source' must be "
                              f'one of {HEAD_SOURCES}, got {self.head_source!r}', name='head_source')
+        self.estimate_policy = par('estimate_policy', 'hold').value
+        if self.estimate_policy not in ESTIMATE_POLICIES:
+            raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'estimate_policy' must "
+                             f'be one of {ESTIMATE_POLICIES}, got {self.estimate_policy!r}',
+                             name='estimate_policy')
+        self.feedback: Optional[HeadFeedback] = None   # head_source estimate
+        self._frame: Optional[str] = None
+        self._qc = np.zeros(self.model.tree().n)
+        self._K = np.zeros(3)
+        self._vc = np.zeros(3)
         self.p, self.iv = pack_params(self.params)
         n = self.model.tree().n
         self._ws = K.workspace(n)
@@ -232,6 +251,9 @@ class ControllerNode(NodeBase):
         q[tr.perm] = tr.sgn * pos[:nj]
         q[0], q[1] = pos[nj + 3], pos[nj + 4]
         W = np.array(pos[nj:nj + 3])
+        if self.feedback is not None:
+            q[0] = 0.0
+            W = self.feedback.W_est
         t_ref = self._t_state if self._t_state is not None else _stamp(msg)
         self.ctl[1:4] = self._reference_now(tr, q, W, t_ref)
         self.ctl[0] = _stamp(msg) * 1e-9
@@ -242,6 +264,11 @@ class ControllerNode(NodeBase):
 
     def _on_head(self, msg):
         self._head = msg
+        if self.head_source == 'estimate':
+            if self.feedback is not None:
+                p = msg.pose.pose.position
+                self.feedback.on_estimate(_stamp(msg), (p.x, p.y, p.z))
+            return
         self._try()
 
     def _on_joint_states(self, msg):
@@ -252,10 +279,12 @@ class ControllerNode(NodeBase):
     # ---------------------------------------------------------------- control
     def _try(self):
         js, sup, head = self._js, self._sup, self._head
-        if self.finished or js is None or sup is None or head is None:
+        if self.finished or js is None or sup is None:
             return
         t = _stamp(js)
-        if _stamp(sup) != t or _stamp(head) != t or t == self._last_cmd_t:
+        if _stamp(sup) != t or t == self._last_cmd_t:
+            return
+        if self.head_source != 'estimate' and (head is None or _stamp(head) != t):
             return
         if t % self.control_period_ns != 0:
             return
@@ -271,6 +300,9 @@ class ControllerNode(NodeBase):
         spos = sup.position
         q = self._state_q(tr, js.position, spos)
         W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
+        if self.head_source == 'estimate':
+            self._estimate_state(tr, frame, q, W)
+            q, W = self._qc, self.feedback.W_est
         if not self._initialized:
             # ClosedLoop.__init__: the first reference is the support's own point (t2 = 0,
             # no slide)
@@ -280,9 +312,20 @@ class ControllerNode(NodeBase):
             self._initialized = True
         self._cur = tr
         tau = self._tau
-        combined_torque_k(tr.kt, q, W, t * 1e-9, self.ctl[0], self.ctl[1:4], side == 'right',
-                          self._free_floating, self.p, self.iv, tr.head_body, tr.head_off,
-                          tr.ref_off, self._ws, self._WR, self._Wp, self._row, tau)
+        if self.head_source == 'estimate':
+            fb = self.feedback
+            kinematic_head_k(tr.kt, q, W, tr.head_body, tr.head_off, self._ws, self._WR, self._Wp,
+                             self._K)
+            fb.record_kinematic_head(t, self._K)
+            self._vc[:] = fb.vc
+            combined_torque_est_k(tr.kt, q, W, np.int64(fb.vmode), self._vc, t * 1e-9, self.ctl[0],
+                                  self.ctl[1:4], side == 'right', self._free_floating, self.p,
+                                  self.iv, tr.head_body, tr.head_off, tr.ref_off, self._ws,
+                                  self._WR, self._Wp, self._row, tau)
+        else:
+            combined_torque_k(tr.kt, q, W, t * 1e-9, self.ctl[0], self.ctl[1:4], side == 'right',
+                              self._free_floating, self.p, self.iv, tr.head_body, tr.head_off,
+                              tr.ref_off, self._ws, self._WR, self._Wp, self._row, tau)
         if self.head_source == 'vision':
             p = head.pose.pose.position
             measured = (p.x, p.y, p.z)
@@ -292,6 +335,26 @@ class ControllerNode(NodeBase):
         cmd = tr.sgn * tau[tr.perm]
         self.commands += 1
         self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
+
+    def _estimate_state(self, tr: _Tree, frame: str, q, W):
+        """Camera vision: the controller's coordinates (no slip) in ``self._qc`` and the
+        dead-reckoned support point, moved by the encoders at a change of support point."""
+        self._qc[:] = q
+        self._qc[0] = 0.0
+        if self.feedback is None:
+            # the initial stance is known (the world frame is defined by it)
+            self.feedback = HeadFeedback(policy=self.estimate_policy,
+                                         W_support0=W + np.array([0.0, q[0], 0.0]))
+        elif frame != self._frame:
+            old_side, old_pivot = T.parse_frame(self._frame)
+            b_new, off_new = tr.tree.point(f'{tr.root.side}_{tr.root.pivot}')
+            b_old, off_old = tr.tree.point(f'{old_side}_{old_pivot}')
+            shift = np.zeros(3)
+            support_shift_k(tr.kt, self._qc, np.int64(b_new), np.array(off_new, dtype=float),
+                            np.int64(b_old), np.array(off_old, dtype=float), self._ws, self._WR,
+                            self._Wp, shift)
+            self.feedback.on_support_change(shift)
+        self._frame = frame
 
     def _vision_correction(self, tr: _Tree, q, W, delta, tau):
         """Add J_h^T dF for a head measurement off by ``-delta`` from the state's head point:

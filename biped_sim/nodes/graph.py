@@ -209,7 +209,7 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
               control_period_s: Optional[float] = None,
               plant_parameters: Optional[dict] = None, node_classes: Optional[dict] = None,
               handle_signals: bool = True, keep_torques: bool = False,
-              bag_name: str = BAG_NAME):
+              bag_name: str = BAG_NAME, vision=None):
     """Run the node graph for ``duration_ns`` of simulated time; returns
     ``(summary, GraphResult)`` like ``biped_control.walk.run_walk``.
 
@@ -220,6 +220,8 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
     ``control_period_s``: the controller's period (default: the sampling time);
     ``plant_parameters``: overrides for the plant node;
     ``node_classes``: replace node classes by name (fault injection in tests);
+    ``vision``: a :class:`biped_vision.simulated.VisionSettings` (default ideal; camera: the
+    vision node's camera mode and the controller's ``head_source: estimate``);
     ``record``: write the bag ``out_dir/bag_name``; ``keep_torques``: the torque of every
     period in ``result.torques`` (tree order); ``handle_signals``: SIGINT/SIGTERM end the
     run gracefully (pass False when the caller's own handler feeds ``stop_requested``; a
@@ -246,6 +248,14 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
     plant_ov = dict(common, duration_s=duration_ns / 1e9, psi_point=params.psi_point)
     plant_ov.update(plant_parameters or {})
     ctrl_ov = dict(common, **control_overrides(params))
+    vision_ov = {}
+    if vision is not None and vision.camera:
+        vision.validate(dt_ns=int(model.config.sampling_time_ns))
+        vision_ov = {'mode': 'camera', 'pixel_noise_px': float(vision.pixel_noise_px),
+                     'frame_rate_hz': float(vision.frame_rate_hz),
+                     'latency_s': float(vision.latency_s), 'seed': int(vision.seed),
+                     'target': vision.target}
+        ctrl_ov.update(head_source='estimate', estimate_policy=vision.policy)
     nodes: Dict[str, NodeBase] = {}
     notes: List[str] = []
     interrupted = False
@@ -254,7 +264,8 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
     try:
         rsp = nodes['robot_state_publisher'] = classes['robot_state_publisher'](
             context=ctx, parameter_overrides={'robot_description': urdf_string(model)})
-        nodes['vision'] = classes['vision'](context=ctx)
+        nodes['vision'] = classes['vision'](context=ctx, model=model,
+                                            parameter_overrides=vision_ov)
         nodes['controller'] = classes['controller'](context=ctx, model=model,
                                                     parameter_overrides=ctrl_ov)
         plant = nodes['plant'] = classes['plant'](context=ctx, model=model,
@@ -320,6 +331,11 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
     log = plant.log_rows()
     summary = summarize(plant.plant, log, case=case, kpz=params.kp[2], d=params.d,
                         duration_s=duration_s, wall_time_s=wall, interrupted=interrupted)
+    vnode = nodes.get('vision')
+    vstats = getattr(vnode, 'vision', None)   # None: ideal (or a stand-in node in a test)
+    summary['vision'] = vstats.stats() if vstats is not None else {'mode': 'ideal'}
+    if vstats is not None:
+        summary['vision']['policy'] = nodes['controller'].estimate_policy
     if notes:
         summary['notes'] = list(notes)
     res = GraphResult(plant=plant.plant, log=log, interrupted=interrupted, bag=bag_path,
@@ -327,7 +343,7 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
                       command_timeouts=plant.command_timeouts, nodes=node_names,
                       topics=topic_list, message_counts=counts,
                       torques=np.array(plant.applied_torques) if keep_torques else None,
-                      wall_time_s=wall)
+                      wall_time_s=wall, vision=summary['vision'])
     return summary, res
 
 
@@ -339,6 +355,7 @@ def walk_graph(spec, *, cfg=None, out_dir=None, record: bool = True, progress=No
     cfg = cfg if cfg is not None else load_model(spec.config)
     model = model_from_config(cfg)
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
+    kwargs.setdefault('vision', getattr(spec, 'vision', None))
     return run_graph(model, params, int(round(spec.duration_s * 1e9)), out_dir, record,
                      case=spec.case, duration_s=spec.duration_s, progress=progress,
                      stop_requested=stop_requested, **kwargs)

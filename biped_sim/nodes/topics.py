@@ -33,7 +33,8 @@ NODES: Tuple[str, ...] = ('robot_state_publisher', 'vision', 'controller', 'plan
 NODE_ROLES: Dict[str, str] = {
     'plant': 'hybrid dynamics (biped_sim.plant.Plant): owns simulated time, publishes the state, '
              'applies the torque command (lockstep, zero-order hold)',
-    'vision': 'head-pose estimator; `ideal` (the paper): the true head pose, zero covariance',
+    'vision': 'head-pose measurement: `ideal` (the paper) the true head pose, zero covariance; '
+              '`camera` a simulated head camera + model-based pose estimator (biped_vision)',
     'controller': 'Visual Lifting + feedforward (biped_control.compiled.combined_torque_k)',
     'robot_state_publisher': 'link transforms from /joint_states and the URDF (the ROS 2 package '
                              'on rclpy; an embedded stand-in in biped_sim.nodes.graph)',
@@ -147,8 +148,15 @@ TOPICS: Tuple[Topic, ...] = (
           'point, orientation of the head link'),
     Topic('/head_pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', ('vision',),
           ('controller',), 'step', '', _R10,
-          'the head-pose measurement the controller uses (ideal: the true pose, zero '
-          'covariance), stamped with the image (= state) time'),
+          'the head-pose measurement the controller uses, stamped with the image time '
+          '(ideal: the true pose of every state, zero covariance; camera: one estimate per '
+          'good frame at `frame_rate_hz`, published `latency_s` after its image, covariance '
+          'x y z [m] then rotation vector x y z [rad], world)'),
+    Topic('/head_pose/status', 'diagnostic_msgs/msg/DiagnosticStatus', ('vision',), (),
+          'event', '', _R100,
+          'the vision node\'s reports: name `vision_mode` (OK, once at the first state: mode '
+          'and settings as values), `frame_lost` (WARN, camera: message = reason, values t_ns '
+          '= image time, n_points)'),
     Topic('/effort_controller/commands', 'std_msgs/msg/Float64MultiArray', ('controller',),
           ('plant',), 'control', '', _R10,
           'ros2_control effort command: 16 efforts [N m] in /joint_states order (layout dim '

@@ -4,9 +4,16 @@
 measurement is the true pose of the head point that the plant publishes on
 ``/head_pose/ground_truth`` -- same stamp, same pose, zero covariance -- republished as
 ``geometry_msgs/PoseWithCovarianceStamped`` on ``/head_pose``, which the controller uses.
-The camera-based estimator of :mod:`biped_vision` (pinhole camera, target, model-based
-matching, noise, frame rate and latency) plugs in here as further modes (issue 7); any
-other ``mode`` is refused with a :class:`~biped_sim.ros.ParamError` for now.
+
+``mode: camera``: a simulated head camera looks at a known 3-D target and the pose is
+recovered by model-based matching (:mod:`biped_vision.simulated`: pinhole camera,
+``pixel_noise_px``, ``frame_rate_hz``, ``latency_s``, ``seed``, ``target``: ahead |
+overhead).  Each good estimate is
+published on ``/head_pose`` stamped with its **image** time (not the publish time), with the
+estimator's covariance; a lost frame (target out of view, too few points, failed solve) is
+reported on ``/head_pose/status`` (``frame_lost``) and not published.  The ground truth stays
+on ``/head_pose/ground_truth``; both are recorded.  :attr:`VisionNode.vision` keeps the error
+statistics (``summary.json`` ``vision``).
 """
 
 from __future__ import annotations
@@ -15,37 +22,74 @@ import numpy as np
 
 from biped_sim.ros import ParamError
 from biped_sim.ros.runtime import EMBEDDED, NodeBase, run_node
+from biped_vision.errors import VisionConfigError
+from biped_vision.simulated import MODES, SimulatedVision, VisionSettings
 
 from . import topics as T
-from .wire import Wire
-
-MODES = ('ideal',)
+from .wire import Wire, matrix_from_quat, quat_from_matrix
 
 
 class VisionNode(NodeBase):
-    """The vision node (see the module doc)."""
+    """The vision node (see the module doc).  ``model``: the model (its sampling time sets
+    the camera's clock grid) instead of loading the ``config`` parameter."""
 
-    def __init__(self, *, node_name: str = 'vision', **kwargs):
+    def __init__(self, *, model=None, node_name: str = 'vision', **kwargs):
         super().__init__(node_name, **kwargs)
-        self.mode = self.declare_parameter('mode', 'ideal').value
+        par = self.declare_parameter
+        fqn = self.get_fully_qualified_name()
+        self.mode = par('mode', 'ideal').value
+        d = VisionSettings()
+        settings = VisionSettings(
+            mode=self.mode, pixel_noise_px=par('pixel_noise_px', d.pixel_noise_px).value,
+            frame_rate_hz=par('frame_rate_hz', d.frame_rate_hz).value,
+            latency_s=par('latency_s', d.latency_s).value, seed=par('seed', d.seed).value,
+            target=par('target', d.target).value)
         if self.mode not in MODES:
-            raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'mode' must be one of "
-                             f'{MODES} (camera-based estimation is not available yet), got '
-                             f'{self.mode!r}', name='mode')
+            raise ParamError(f"{fqn}: parameter 'mode' must be one of {MODES}, got {self.mode!r}",
+                             name='mode')
+        self.vision = None
+        if settings.camera:
+            if model is None:
+                from .plant_node import model_for
+                model = model_for(par('config', '').value)
+            try:
+                self.vision = SimulatedVision(settings, dt_ns=int(model.config.sampling_time_ns))
+            except VisionConfigError as exc:
+                name = exc.field.split('.', 1)[1]
+                raise ParamError(f"{fqn}: parameter '{name}': {exc}", name=name) from None
+        self.settings = settings
         self.wire = Wire(self.runtime)
         out = T.topic('/head_pose')
         self._pub = self.create_publisher(out.type, out.name, out.qos)
+        st = T.topic('/head_pose/status')
+        self._status = self.create_publisher(st.type, st.name, st.qos)
         gt = T.topic('/head_pose/ground_truth')
         self.create_subscription(gt.type, gt.name, self._on_truth, gt.qos)
         self.frames = 0
+        self.published = 0
+        self._announced = False
         if self.runtime == EMBEDDED:
             ts = self.wire
             self._PoseCov = ts._PoseCov
             self._PoseCovStamped = ts._PoseCovStamped
             self._zero_cov = np.zeros(36)
 
+    def _announce(self, t: int):
+        vals = {'t_ns': t}
+        # the policy is the controller's (estimate_policy), not the camera's
+        vals.update({k: v for k, v in self.settings.as_dict().items() if k != 'policy'})
+        self._status.publish(self.wire.diagnostic(0, 'vision_mode', self.mode, 'vision', vals))
+        self._announced = True
+
     def _on_truth(self, msg):
         self.frames += 1
+        st = msg.header.stamp
+        t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+        if not self._announced:
+            self._announce(t)
+        if self.vision is not None:
+            self._camera(t, msg)
+            return
         if self.runtime == EMBEDDED:
             # messages are shared by reference and never mutated: the pose object is reused
             out = self._PoseCovStamped(header=msg.header,
@@ -53,11 +97,25 @@ class VisionNode(NodeBase):
                                                           covariance=self._zero_cov))
         else:
             p, o = msg.pose.position, msg.pose.orientation
-            st = msg.header.stamp
-            out = self.wire.pose_cov_stamped(int(st.sec) * 1_000_000_000 + int(st.nanosec),
-                                             msg.header.frame_id, (p.x, p.y, p.z),
+            out = self.wire.pose_cov_stamped(t, msg.header.frame_id, (p.x, p.y, p.z),
                                              (o.x, o.y, o.z, o.w))
+        self.published += 1
         self._pub.publish(out)
+
+    def _camera(self, t: int, msg):
+        p, o = msg.pose.position, msg.pose.orientation
+        R = matrix_from_quat((o.x, o.y, o.z, o.w))
+        est = self.vision.update(t_ns=t, W_R_H=R, W_p_H=np.array((p.x, p.y, p.z)))
+        if est is None:
+            return
+        if est.lost:
+            self._status.publish(self.wire.diagnostic(
+                1, 'frame_lost', est.reason, 'vision', {'t_ns': est.t_ns, 'n_points': est.n_points}))
+            return
+        self.published += 1
+        self._pub.publish(self.wire.pose_cov_stamped(
+            int(est.t_ns), msg.header.frame_id, est.W_p_H, quat_from_matrix(est.W_R_H),
+            est.covariance))
 
 
 def main(args=None):
