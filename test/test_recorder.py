@@ -391,3 +391,62 @@ def test_sigterm_sigint_close_the_bag(tmp_path, sig, rc):
     assert bag_metadata(bag)['message_count'] == 25
     with open(bag / 'crash_0.mcap', 'rb') as f:
         assert sum(1 for _ in make_reader(f).iter_messages()) == 25
+
+
+def test_fast_tap_and_raw_writes_record_typestore_bytes(tmp_path):
+    """The recorder node's path (make_tap with the fast serializers) and writes of raw CDR
+    (bytes, bytearray, memoryview) store exactly the typestore's bytes; counts, times and
+    the flush interval as with ``write``."""
+    from biped_sim.nodes.wire import SERIALIZERS, Wire
+
+    ctx = EmbeddedContext()
+    node = NodeBase('sim', context=ctx)
+    js = node.create_publisher('sensor_msgs/msg/JointState', '/joint_states', 10)
+    cmd = node.create_publisher('std_msgs/msg/Float64MultiArray', '/cmd', 10)
+    bag = tmp_path / 'tap'
+    rec = BagRecorder(bag, {'/clock': ('rosgraph_msgs/msg/Clock', 1),
+                            '/joint_states': ('sensor_msgs/msg/JointState', 10),
+                            '/cmd': ('std_msgs/msg/Float64MultiArray', 10),
+                            '/raw': ('std_msgs/msg/String', 10)},
+                      chunk_size=700, flush_interval_ns=3_000_000)
+    handle = ctx.add_tap(rec.make_tap(SERIALIZERS), topics=list(rec.topics))
+    w = Wire()
+    expected = []
+    for k in range(40):
+        t = 1_000_000 * k + 3
+        ctx.publish_clock(t)
+        a = w.joint_state(t, 'w' * (k % 5), ('a', 'bb', 'ccc')[:k % 4], np.arange(k % 4) * 0.5,
+                          np.ones(k % 4), () if k % 2 else np.zeros(k % 4))
+        b = w.float64_array(np.arange(k % 3, dtype=float), [('j', k % 3, k % 3)])
+        js.publish(a)
+        cmd.publish(b)
+        raw = cdr('std_msgs/msg/String', M.make('std_msgs/msg/String', data='x' * (k % 7)))
+        rec.write('/raw', (bytes, bytearray, memoryview)[k % 3](raw), t)
+        expected += [('/clock', t, cdr('rosgraph_msgs/msg/Clock', M.make(
+                         'rosgraph_msgs/msg/Clock', clock=M.time_msg(t)))),
+                     ('/joint_states', t, cdr('sensor_msgs/msg/JointState', a)),
+                     ('/cmd', t, cdr('std_msgs/msg/Float64MultiArray', b)),
+                     ('/raw', t, raw)]
+    ctx.remove_tap(handle)
+    assert rec.message_counts == {'/clock': 40, '/joint_states': 40, '/cmd': 40, '/raw': 40}
+    rec.close()
+    with Reader(bag) as reader:
+        got = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+    assert got == expected
+    info = bag_metadata(bag)
+    assert info['message_count'] == 160
+    assert info['starting_time']['nanoseconds_since_epoch'] == 3
+    assert info['duration']['nanoseconds'] == 39_000_000
+    with open(bag / 'tap_0.mcap', 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == 160
+    assert summary.statistics.chunk_count >= 14   # by the 3 ms interval, and by size
+
+
+def test_empty_bag_metadata(tmp_path):
+    bag = tmp_path / 'empty'
+    with BagRecorder(bag, {'/s': 'std_msgs/msg/String'}):
+        pass
+    info = bag_metadata(bag)
+    assert info['message_count'] == 0
+    assert list(read_bag(bag)) == []

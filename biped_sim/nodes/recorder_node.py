@@ -7,7 +7,8 @@ loses at most the chunk in progress).  Every message's log time is the **simulat
 
 * embedded runtime: the recorder taps the context (``EmbeddedContext.add_tap``) and writes
   each message at its publication, with the sim time then (no subscription queue can drop
-  one), serialized by the fast CDR of :mod:`biped_sim.nodes.wire`;
+  one), serialized by the fast CDR of :mod:`biped_sim.nodes.wire` and appended straight to
+  the MCAP chunk in progress (:meth:`BagRecorder.make_tap`);
 * rclpy: one subscription per topic with the table's QoS, each message written at the
   node's clock (``/clock``, use_sim_time).  (The launch file records with ``ros2 bag record
   -s mcap --use-sim-time`` instead; this node is the alternative that needs no rosbag2.)
@@ -64,14 +65,16 @@ class RecorderNode(NodeBase):
         self.path = self.bag.path
         self._tap = None
         if self.runtime == EMBEDDED:
-            self._tap = self.context.add_tap(self._on_tap, topics=list(self.topics))
+            # the bag's own tap: one call per message, straight into the chunk in progress
+            self._tap_fn = self.bag.make_tap(SERIALIZERS)
+            self._tap = self.context.add_tap(self._tap_fn, topics=list(self.topics))
         else:
             for n, (type_name, qos) in self.topics.items():
                 self.create_subscription(type_name, n, self._writer(n), qos)
 
     def _on_tap(self, topic, type_name, msg, t_ns):
-        fast = SERIALIZERS.get(type_name)
-        self.bag.write(topic, fast(msg) if fast is not None else msg, t_ns)
+        """What the tap does with one message (the tap is :meth:`BagRecorder.make_tap`'s)."""
+        self._tap_fn(topic, type_name, msg, t_ns)
 
     def _writer(self, topic):
         clock = self.get_clock()

@@ -10,8 +10,16 @@ run.  This module gives
   float arrays as float64 ``numpy`` arrays -- what ``make`` would produce); rclpy: the real
   message classes through ``messages.make(..., 'rclpy')``;
 * :data:`SERIALIZERS`: CDR (little endian, XCDR1, as rosbag2 stores it) of those types,
-  byte-identical to ``typestore().serialize_cdr`` (checked in the tests), used by the
-  recorder node; any other type falls back to the typestore.
+  byte-identical to ``typestore().serialize_cdr`` (checked in the tests, also on random
+  messages: ``test/test_cdr_fast.py``), used by the recorder node; any other type falls
+  back to the typestore.  What does not change between messages (frame ids, joint names,
+  layouts, alignment padding) is encoded once and cached.
+
+Embedded messages are shared by reference and never mutated once built (as ROS 2
+intra-process), so the builders share what repeats: one ``Time`` per instant, one
+``Header`` per (instant, frame), one ``MultiArrayLayout`` per distinct ``dims`` (which the
+serializer recognises and does not encode again), one read-only empty ``effort`` array; and
+they build the dataclasses positionally (the field order is checked once).
 """
 
 from __future__ import annotations
@@ -39,10 +47,49 @@ def _split_ns(ns: int):
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
+_F8 = np.dtype('<f8')
+_EMPTY_F64 = np.zeros(0)
+_EMPTY_F64.flags.writeable = False
+
+
 def _f64(a) -> np.ndarray:
     # taken by reference when already a float64 array: callers pass fresh arrays and never
     # mutate them afterwards (messages are shared by reference, as ROS 2 intra-process)
+    if a.__class__ is np.ndarray and a.dtype is _F8:
+        return a
+    if a.__class__ is tuple and not a:
+        return _EMPTY_F64
     return np.asarray(a, dtype=np.float64)
+
+
+#: the dataclass fields, in order, that the builders pass positionally
+_POSITIONAL = {
+    'builtin_interfaces/msg/Time': ('sec', 'nanosec'),
+    'std_msgs/msg/Header': ('stamp', 'frame_id'),
+    'sensor_msgs/msg/JointState': ('header', 'name', 'position', 'velocity', 'effort'),
+    'geometry_msgs/msg/Point': ('x', 'y', 'z'),
+    'geometry_msgs/msg/Quaternion': ('x', 'y', 'z', 'w'),
+    'geometry_msgs/msg/Vector3': ('x', 'y', 'z'),
+    'geometry_msgs/msg/Pose': ('position', 'orientation'),
+    'geometry_msgs/msg/PoseStamped': ('header', 'pose'),
+    'geometry_msgs/msg/PoseWithCovariance': ('pose', 'covariance'),
+    'geometry_msgs/msg/PoseWithCovarianceStamped': ('header', 'pose'),
+    'geometry_msgs/msg/Wrench': ('force', 'torque'),
+    'geometry_msgs/msg/WrenchStamped': ('header', 'wrench'),
+    'geometry_msgs/msg/PointStamped': ('header', 'point'),
+    'rosgraph_msgs/msg/Clock': ('clock',),
+    'std_msgs/msg/Float64MultiArray': ('layout', 'data'),
+}
+
+
+def _positional_ok(types) -> bool:
+    import dataclasses
+
+    for name, order in _POSITIONAL.items():
+        fields = [f.name for f in dataclasses.fields(types[name])]
+        if tuple(fields[:len(order)]) != order:
+            return False
+    return True
 
 
 # ---------------------------------------------------------------------------- builders
@@ -56,6 +103,7 @@ class Wire:
             raise ValueError(f'unknown runtime {runtime!r}')
         self.runtime = runtime
         self._hcache = {}
+        self._lcache = {}
         if runtime == EMBEDDED:
             t = M.typestore().types
             self._Time = t['builtin_interfaces/msg/Time']
@@ -81,16 +129,48 @@ class Wire:
             self._Transform = t['geometry_msgs/msg/Transform']
             self._Diag = t['diagnostic_msgs/msg/DiagnosticStatus']
             self._KV = t['diagnostic_msgs/msg/KeyValue']
+            if not _positional_ok(t):   # pragma: no cover - another rosbags' field order
+                raise RuntimeError('the typestore dataclasses do not have the field order '
+                                   'that biped_sim.nodes.wire builds them with')
 
     # -- helpers -----------------------------------------------------------------------
     def _make(self, type_name, **fields):
         return M.make(type_name, self.runtime, **fields)
 
     def time(self, ns: int):
-        sec, nsec = _split_ns(ns)
         if self.runtime == EMBEDDED:
-            return self._Time(sec=sec, nanosec=nsec)
+            # shared like the headers: the messages of one instant carry one Time object
+            if ns == self._time_ns:
+                return self._time_obj
+            obj = self._Time(*divmod(int(ns), 1_000_000_000))
+            self._time_ns, self._time_obj = ns, obj
+            return obj
+        sec, nsec = _split_ns(ns)
         return self._make('builtin_interfaces/msg/Time', sec=sec, nanosec=nsec)
+
+    _time_ns = None
+    _time_obj = None
+
+    def _layout(self, dims):
+        """The MultiArrayLayout of ``dims``, one shared object per distinct ``dims``
+        (registered with the serializer, which then skips encoding it)."""
+        try:
+            key = tuple(map(tuple, dims))
+            hit = self._lcache.get(key)
+        except TypeError:   # unhashable labels: build one each time
+            key, hit = None, None
+        if hit is not None:
+            return hit
+        layout = self._Layout(dim=[self._Dim(label=lab, size=int(s), stride=int(st))
+                                   for lab, s, st in dims], data_offset=0)
+        if key is not None:
+            if len(self._lcache) > _CACHE_MAX:
+                self._lcache.clear()
+            self._lcache[key] = layout
+            if len(_MA_WIRE) > _CACHE_MAX:
+                _MA_WIRE.clear()
+            _MA_WIRE[id(layout)] = (layout,) + _ma_layout(layout)
+        return layout
 
     def header(self, ns: int, frame_id: str):
         if self.runtime == EMBEDDED:
@@ -98,7 +178,7 @@ class Wire:
             hit = self._hcache.get(frame_id)
             if hit is not None and hit[0] == ns:
                 return hit[1]
-            h = self._Header(stamp=self.time(ns), frame_id=frame_id)
+            h = self._Header(self.time(ns), frame_id)
             self._hcache[frame_id] = (ns, h)
             return h
         sec, nsec = _split_ns(ns)
@@ -113,7 +193,7 @@ class Wire:
     # -- messages ----------------------------------------------------------------------
     def clock(self, ns: int):
         if self.runtime == EMBEDDED:
-            return self._Clock(clock=self.time(ns))
+            return self._Clock(self.time(ns))
         sec, nsec = _split_ns(ns)
         return self._make('rosgraph_msgs/msg/Clock', clock={'sec': sec, 'nanosec': nsec})
 
@@ -126,9 +206,8 @@ class Wire:
                     effort=()):
         """``names`` and the arrays are taken by reference: do not mutate them afterwards."""
         if self.runtime == EMBEDDED:
-            return self._JointState(header=self.header(ns, frame_id), name=names,
-                                    position=_f64(position), velocity=_f64(velocity),
-                                    effort=_f64(effort))
+            return self._JointState(self.header(ns, frame_id), names, _f64(position),
+                                    _f64(velocity), _f64(effort))
         return self._make('sensor_msgs/msg/JointState', header=self._hdict(ns, frame_id),
                           name=list(names), position=[float(x) for x in position],
                           velocity=[float(x) for x in velocity],
@@ -136,49 +215,41 @@ class Wire:
 
     def pose_stamped(self, ns: int, frame_id: str, p, q):
         if self.runtime == EMBEDDED:
-            pose = self._Pose(position=self._Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                              orientation=self._Quat(x=float(q[0]), y=float(q[1]),
-                                                     z=float(q[2]), w=float(q[3])))
-            return self._PoseStamped(header=self.header(ns, frame_id), pose=pose)
+            pose = self._Pose(self._Point(float(p[0]), float(p[1]), float(p[2])),
+                              self._Quat(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+            return self._PoseStamped(self.header(ns, frame_id), pose)
         return self._make('geometry_msgs/msg/PoseStamped', header=self._hdict(ns, frame_id),
                           pose=_pose_dict(p, q))
 
     def pose_cov_stamped(self, ns: int, frame_id: str, p, q, covariance=None):
         cov = np.zeros(36) if covariance is None else _f64(covariance).reshape(36)
         if self.runtime == EMBEDDED:
-            pose = self._Pose(position=self._Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                              orientation=self._Quat(x=float(q[0]), y=float(q[1]),
-                                                     z=float(q[2]), w=float(q[3])))
-            return self._PoseCovStamped(header=self.header(ns, frame_id),
-                                        pose=self._PoseCov(pose=pose, covariance=cov))
+            pose = self._Pose(self._Point(float(p[0]), float(p[1]), float(p[2])),
+                              self._Quat(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+            return self._PoseCovStamped(self.header(ns, frame_id), self._PoseCov(pose, cov))
         return self._make('geometry_msgs/msg/PoseWithCovarianceStamped',
                           header=self._hdict(ns, frame_id),
                           pose={'pose': _pose_dict(p, q), 'covariance': cov.tolist()})
 
     def wrench_stamped(self, ns: int, frame_id: str, force, torque=(0.0, 0.0, 0.0)):
         if self.runtime == EMBEDDED:
-            w = self._Wrench(force=self._Vec(x=float(force[0]), y=float(force[1]),
-                                             z=float(force[2])),
-                             torque=self._Vec(x=float(torque[0]), y=float(torque[1]),
-                                              z=float(torque[2])))
-            return self._WrenchStamped(header=self.header(ns, frame_id), wrench=w)
+            w = self._Wrench(self._Vec(float(force[0]), float(force[1]), float(force[2])),
+                             self._Vec(float(torque[0]), float(torque[1]), float(torque[2])))
+            return self._WrenchStamped(self.header(ns, frame_id), w)
         return self._make('geometry_msgs/msg/WrenchStamped', header=self._hdict(ns, frame_id),
                           wrench={'force': _xyz(force), 'torque': _xyz(torque)})
 
     def point_stamped(self, ns: int, frame_id: str, p):
         if self.runtime == EMBEDDED:
-            return self._PointStamped(header=self.header(ns, frame_id),
-                                      point=self._Point(x=float(p[0]), y=float(p[1]),
-                                                        z=float(p[2])))
+            return self._PointStamped(self.header(ns, frame_id),
+                                      self._Point(float(p[0]), float(p[1]), float(p[2])))
         return self._make('geometry_msgs/msg/PointStamped', header=self._hdict(ns, frame_id),
                           point=_xyz(p))
 
     def float64_array(self, data, dims: Sequence[tuple]):
         """``dims``: (label, size, stride) of each dimension."""
         if self.runtime == EMBEDDED:
-            layout = self._Layout(dim=[self._Dim(label=lab, size=int(s), stride=int(st))
-                                       for lab, s, st in dims], data_offset=0)
-            return self._F64MA(layout=layout, data=_f64(data))
+            return self._F64MA(self._layout(dims), _f64(data))
         return self._make('std_msgs/msg/Float64MultiArray',
                           layout={'dim': [{'label': lab, 'size': int(s), 'stride': int(st)}
                                           for lab, s, st in dims], 'data_offset': 0},
@@ -272,6 +343,14 @@ def quat_axis_angle(axis, angle: float) -> tuple:
 
 
 # ------------------------------------------------------------------------------- CDR
+#
+# CDR positions are counted from the end of the 4-byte encapsulation header (_ENC).  What
+# does not change from message to message -- the header's frame_id, the joint names, a
+# multi-array layout, and every alignment padding, which follows from those and the array
+# lengths -- is encoded once and cached (bounded caches: cleared past _CACHE_MAX entries);
+# a message then costs its stamp, its numbers and one ``b''.join``.
+
+_CACHE_MAX = 512
 
 
 def _string(text: str, pos: int):
@@ -281,89 +360,136 @@ def _string(text: str, pos: int):
     return _ZEROS[:pad] + _P_U32(len(raw) + 1) + raw + b'\x00', pos + pad + 4 + len(raw) + 1
 
 
-_HDR_CACHE: Dict[str, bytes] = {}
+def _f64_bytes(a) -> bytes:
+    """Little-endian float64 bytes of a 1-d array (a float64 ndarray as it is)."""
+    if a.__class__ is np.ndarray and a.dtype is _F8:
+        return a.tobytes()
+    return np.ascontiguousarray(a, dtype='<f8').tobytes()
 
 
-def _header(h, pos: int):
-    """CDR of a std_msgs/Header starting at ``pos`` (aligned to 4)."""
+def _seq_head(n: int, pos: int):
+    """Padding and length of a float64 sequence of ``n`` at ``pos``: (bytes, pos of data)."""
     pad = (-pos) & 3
-    frame = h.frame_id
-    tail = _HDR_CACHE.get(frame)
-    if tail is None:
-        raw = frame.encode('utf-8')
-        tail = _HDR_CACHE[frame] = _P_U32(len(raw) + 1) + raw + b'\x00'
-    st = h.stamp
-    return _ZEROS[:pad] + _P_TIME(st.sec, st.nanosec) + tail, pos + pad + 8 + len(tail)
-
-
-def _f64_seq(arr, pos: int):
-    a = np.ascontiguousarray(arr, dtype='<f8')
-    n = a.shape[0]
-    pad = (-pos) & 3
-    out = _ZEROS[:pad] + _P_U32(n)
+    head = _ZEROS[:pad] + _P_U32(n)
     pos += pad + 4
     if n:
         pad = (-pos) & 7
-        out += _ZEROS[:pad] + a.tobytes()
-        pos += pad + 8 * n
-    return out, pos
+        head += _ZEROS[:pad]
+        pos += pad
+    return head, pos
 
 
-_JS_NAMES: Dict[tuple, bytes] = {}
+_HDR_CACHE: Dict[str, tuple] = {}
+
+
+def _frame_tail(frame: str):
+    """The CDR of a header's frame_id (4-aligned after its stamp): (bytes, their length)."""
+    hit = _HDR_CACHE.get(frame)
+    if hit is None:
+        if len(_HDR_CACHE) > _CACHE_MAX:
+            _HDR_CACHE.clear()
+        raw = frame.encode('utf-8')
+        tail = _P_U32(len(raw) + 1) + raw + b'\x00'
+        hit = _HDR_CACHE[frame] = (tail, len(tail))
+    return hit
+
+
+def _header(h, pos: int):
+    """CDR of a std_msgs/Header starting at ``pos``: (bytes, new pos)."""
+    pad = (-pos) & 3
+    tail, n = _frame_tail(h.frame_id)
+    st = h.stamp
+    return _ZEROS[:pad] + _P_TIME(st.sec, st.nanosec) + tail, pos + pad + 8 + n
+
+
+_STAMPED: Dict[str, bytes] = {}
+
+
+def _stamped_prefix(frame: str) -> bytes:
+    """The frame_id of a header at 0 and the padding to 8 that a float64 field after it
+    needs (PoseStamped, WrenchStamped, ...)."""
+    hit = _STAMPED.get(frame)
+    if hit is None:
+        if len(_STAMPED) > _CACHE_MAX:
+            _STAMPED.clear()
+        tail, n = _frame_tail(frame)
+        hit = _STAMPED[frame] = tail + _ZEROS[:(-(8 + n)) & 7]
+    return hit
+
+
+_JS_LAYOUT: Dict[tuple, tuple] = {}
+
+
+def _js_layout(frame, names, n_pos, n_vel, n_eff):
+    tail, n = _frame_tail(frame)
+    pos = 8 + n
+    pad = (-pos) & 3
+    parts = [tail, _ZEROS[:pad], _P_U32(len(names))]
+    pos += pad + 4
+    for name in names:
+        b, pos = _string(name, pos)
+        parts.append(b)
+    out = []
+    for k in (n_pos, n_vel, n_eff):
+        head, pos = _seq_head(k, pos)
+        parts.append(head)
+        out.append(b''.join(parts))
+        parts = []
+        pos += 8 * k
+    return tuple(out)
 
 
 def ser_joint_state(m) -> bytes:
-    h, pos = _header(m.header, 0)
-    key = (pos & 3, tuple(m.name))
-    names = _JS_NAMES.get(key)
-    if names is None:
-        parts = []
-        p = pos
-        pad = (-p) & 3
-        parts.append(_ZEROS[:pad] + _P_U32(len(m.name)))
-        p += pad + 4
-        for s in m.name:
-            b, p = _string(s, p)
-            parts.append(b)
-        names = _JS_NAMES[key] = b''.join(parts)
-    pos += len(names)
-    out = [_ENC, h, names]
-    for arr in (m.position, m.velocity, m.effort):
-        b, pos = _f64_seq(arr, pos)
-        out.append(b)
-    return b''.join(out)
-
-
-def _pose7(pose):
-    p, q = pose.position, pose.orientation
-    return _P_7D(p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    h = m.header
+    p, v, e = m.position, m.velocity, m.effort
+    key = (h.frame_id, tuple(m.name), len(p), len(v), len(e))
+    lay = _JS_LAYOUT.get(key)
+    if lay is None:
+        if len(_JS_LAYOUT) > _CACHE_MAX:
+            _JS_LAYOUT.clear()
+        lay = _JS_LAYOUT[key] = _js_layout(*key)
+    st = h.stamp
+    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), lay[0], _f64_bytes(p), lay[1],
+                     _f64_bytes(v), lay[2], _f64_bytes(e)))
 
 
 def ser_pose_stamped(m) -> bytes:
-    h, pos = _header(m.header, 0)
-    return b''.join((_ENC, h, _ZEROS[:(-pos) & 7], _pose7(m.pose)))
+    h = m.header
+    st = h.stamp
+    pose = m.pose
+    a, q = pose.position, pose.orientation
+    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), _stamped_prefix(h.frame_id),
+                     _P_7D(a.x, a.y, a.z, q.x, q.y, q.z, q.w)))
 
 
 def ser_pose_cov_stamped(m) -> bytes:
-    h, pos = _header(m.header, 0)
-    cov = np.ascontiguousarray(m.pose.covariance, dtype='<f8').tobytes()
-    return b''.join((_ENC, h, _ZEROS[:(-pos) & 7], _pose7(m.pose.pose), cov))
+    h = m.header
+    st = h.stamp
+    pc = m.pose
+    a, q = pc.pose.position, pc.pose.orientation
+    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), _stamped_prefix(h.frame_id),
+                     _P_7D(a.x, a.y, a.z, q.x, q.y, q.z, q.w), _f64_bytes(pc.covariance)))
 
 
 def ser_wrench_stamped(m) -> bytes:
-    h, pos = _header(m.header, 0)
+    h = m.header
+    st = h.stamp
     f, t = m.wrench.force, m.wrench.torque
-    return b''.join((_ENC, h, _ZEROS[:(-pos) & 7], _P_6D(f.x, f.y, f.z, t.x, t.y, t.z)))
+    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), _stamped_prefix(h.frame_id),
+                     _P_6D(f.x, f.y, f.z, t.x, t.y, t.z)))
 
 
 def ser_point_stamped(m) -> bytes:
-    h, pos = _header(m.header, 0)
+    h = m.header
+    st = h.stamp
     p = m.point
-    return b''.join((_ENC, h, _ZEROS[:(-pos) & 7], _P_3D(p.x, p.y, p.z)))
+    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), _stamped_prefix(h.frame_id),
+                     _P_3D(p.x, p.y, p.z)))
 
 
 def ser_clock(m) -> bytes:
-    return _ENC + _P_TIME(m.clock.sec, m.clock.nanosec)
+    c = m.clock
+    return _ENC + _P_TIME(c.sec, c.nanosec)
 
 
 def ser_string(m) -> bytes:
@@ -371,13 +497,16 @@ def ser_string(m) -> bytes:
 
 
 _MA_LAYOUT: Dict[tuple, tuple] = {}
+#: layouts built by Wire.float64_array (shared, never mutated): id -> (layout, bytes, pos)
+_MA_WIRE: Dict[int, tuple] = {}
 
 
-def ser_float64_multiarray(m) -> bytes:
-    lay = m.layout
+def _ma_layout(lay):
     key = (tuple((d.label, d.size, d.stride) for d in lay.dim), lay.data_offset)
     hit = _MA_LAYOUT.get(key)
     if hit is None:
+        if len(_MA_LAYOUT) > _CACHE_MAX:
+            _MA_LAYOUT.clear()
         parts = [_P_U32(len(lay.dim))]
         p = 4
         for d in lay.dim:
@@ -388,9 +517,19 @@ def ser_float64_multiarray(m) -> bytes:
         parts.append(_P_U32(lay.data_offset))
         p += 4
         hit = _MA_LAYOUT[key] = (b''.join(parts), p)
-    pre, pos = hit
-    data, _ = _f64_seq(m.data, pos)
-    return b''.join((_ENC, pre, data))
+    return hit
+
+
+def ser_float64_multiarray(m) -> bytes:
+    lay = m.layout
+    hit = _MA_WIRE.get(id(lay))
+    if hit is not None and hit[0] is lay:
+        pre, pos = hit[1], hit[2]
+    else:
+        pre, pos = _ma_layout(lay)
+    data = m.data
+    head, _ = _seq_head(len(data), pos)
+    return b''.join((_ENC, pre, head, _f64_bytes(data)))
 
 
 def ser_tf_message(m) -> bytes:

@@ -10,24 +10,31 @@ typestore's ``serialize_cdr``; every message's log time (and publish time) is th
 **simulated** time in integer ns that the caller gives -- never wall time.  The bag says so
 in ``custom_data: {vla_biped.log_time: simulated_ns}``.
 
-Why the MCAP file is written by the ``mcap`` library under ``rosbags.rosbag2.Writer``
--------------------------------------------------------------------------------------
+Why the MCAP file is written by this package's MCAP writer under ``rosbags.rosbag2.Writer``
+------------------------------------------------------------------------------------------
 ``rosbags.rosbag2.Writer`` is used for the bag itself (connections, message definitions
 and hashes, QoS serialization, counts, ``metadata.yaml``), but its own MCAP storage
 (rosbags 0.11.9 ``McapWriter``) does not suit a recorder that must survive ``kill -9``:
 it closes a chunk only past a fixed 1 MiB (not configurable), writes it through a Python
 buffer without flushing, and stores chunks without CRCs.  So the writer is given a storage
 backend of this module (``rosbags``' own storage protocol: ``add_msgtype``,
-``add_connection``, ``write``, ``close``, ``abort``) built on ``mcap.writer.Writer``, which
-takes a ``chunk_size``, compresses per chunk (zstd, lz4 or none), writes a CRC of every
-chunk, and whose ``flush()`` ends the chunk in progress.  After each message the file
-object is flushed, so every chunk that the MCAP writer has completed is in the operating
-system's hands: a SIGKILL loses at most the chunk in progress, i.e. ``chunk_size`` bytes,
-or ``flush_interval_ns`` of simulated time if that is set.  The schemas and channels
-are in the first chunk, so a file killed before its first chunk was completed holds no
-message.  ``metadata.yaml`` is written at close only (like rosbag2); a killed bag has
-none: :func:`read_truncated_mcap` reads its MCAP file directly, and :func:`recover_bag`
-copies what survived into a finished bag.
+``add_connection``, ``write``, ``close``, ``abort``) built on
+:class:`biped_sim.ros.mcap_fast.McapWriter`, which writes what ``mcap.writer.Writer``
+(with chunk CRCs) writes, byte for byte: it takes a ``chunk_size``, compresses per chunk
+(zstd, lz4 or none), writes a CRC of every chunk, and its ``flush()`` ends the chunk in
+progress.  Every chunk is written and the file flushed the moment it is completed, so every
+completed chunk is in the operating system's hands: a SIGKILL loses at most the chunk in
+progress, i.e. ``chunk_size`` bytes, or ``flush_interval_ns`` of simulated time if that is
+set.  The schemas and channels are in the first chunk, so a file killed before its first
+chunk was completed holds no message.  ``metadata.yaml`` is written at close only (like
+rosbag2); a killed bag has none: :func:`read_truncated_mcap` reads its MCAP file directly,
+and :func:`recover_bag` copies what survived into a finished bag.
+
+The hot path (:meth:`BagRecorder.write`, and the tap of :meth:`BagRecorder.make_tap` that
+the recorder node uses) appends each message record straight to the chunk in progress
+(``BagRecorder._append``: one ``struct`` pack, two appends) and keeps the counts itself;
+the rosbags Writer is handed the message counts and the first and last log times at close
+(what its own ``write`` would have kept) for ``metadata.yaml``.
 
 Closing: :meth:`BagRecorder.close` (idempotent), the context manager, or
 :meth:`BagRecorder.install_signal_handlers` -- SIGTERM/SIGINT then close the bag (after the
@@ -51,12 +58,15 @@ from typing import Any, Dict, Iterator, List, Mapping, NamedTuple, Optional, Tup
 
 from biped_sim.ros import RecorderError
 from biped_sim.ros import messages as _messages
+from biped_sim.ros.mcap_fast import MESSAGE_HEADER, McapWriter
 from biped_sim.ros.qos import CLOCK_QOS, QosLike, qos_profile, to_rosbags
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_FOOTER = 0x02
 _OP_CHUNK = 0x06
 _COMPRESSIONS = ('zstd', 'lz4', 'none')
+_PACK_MESSAGE = MESSAGE_HEADER.pack
+_NEVER = 1 << 64   # past every log time (uint64)
 
 
 def _version(pkg):
@@ -79,25 +89,22 @@ class BagMessage(NamedTuple):
 
 
 class _McapStorage:
-    """rosbags ``StorageWriter`` protocol on ``mcap.writer.Writer`` (see module doc)."""
+    """rosbags ``StorageWriter`` protocol on :class:`biped_sim.ros.mcap_fast.McapWriter`
+    (see module doc)."""
 
     def __init__(self, path: Path, compression, *, chunk_size: int, chunk_compression: str):
-        from mcap.writer import CompressionType, Writer as McapWriter
-
         _ = compression  # rosbag2-level compression stays 'none'; chunks compress below
         self.path = path / f'{path.name}_0.mcap'
         self._file = self.path.open('xb')
-        ctype = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                 'none': CompressionType.NONE}[chunk_compression]
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=ctype,
-                                enable_crcs=True)
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size,
+                                compression=chunk_compression)
         self._mcap.start(profile='ros2',
                          library=f'vla_biped rosbags-{_version("rosbags")} '
                                  f'mcap-python-{_version("mcap")}')
         self._file.flush()
         self._schemas: Dict[str, int] = {}
-        self._channels: Dict[int, int] = {}
-        self._sequence: Dict[int, int] = {}
+        #: rosbags connection id -> [MCAP channel id, messages written (= last sequence)]
+        self.slots: Dict[int, List[int]] = {}
         self.closed = False
 
     def add_msgtype(self, connection):
@@ -117,15 +124,13 @@ class _McapStorage:
             metadata={'offered_qos_profiles': offered_qos_profiles,
                       'topic_type_hash': connection.digest or ''},
         )
-        self._channels[connection.id] = cid
-        self._sequence[connection.id] = 0
+        self.slots[connection.id] = [cid, 0]
 
     def write(self, connection, timestamp: int, data):
-        self._sequence[connection.id] += 1
-        self._mcap.add_message(channel_id=self._channels[connection.id], log_time=timestamp,
-                               data=bytes(data), publish_time=timestamp,
-                               sequence=self._sequence[connection.id] & 0xFFFFFFFF)
-        self._file.flush()  # a chunk the writer just completed goes to the OS now
+        # (the recorder appends to the MCAP writer itself: BagRecorder._append)
+        slot = self.slots[connection.id]
+        slot[1] += 1
+        self._mcap.add_message(slot[0], timestamp, data, timestamp, slot[1] & 0xFFFFFFFF)
 
     def flush(self):
         """End the chunk in progress and hand everything to the OS."""
@@ -182,6 +187,7 @@ class BagRecorder:
         if not topics:
             raise RecorderError('a bag needs at least one topic')
         self.path = Path(path)
+        self._last_flush_ns: Optional[int] = None
         self.flush_interval_ns = flush_interval_ns
         self._typestore = _messages.typestore()
         self.topics: Dict[str, Tuple[str, Any]] = {}
@@ -202,13 +208,16 @@ class BagRecorder:
         except (WriterError, OSError) as exc:
             raise RecorderError(f'cannot create bag {self.path}: {exc}') from exc
         self._writer = writer
+        self._storage = writer.storage
+        self._mcap = self._storage._mcap
         self._connections = {}
+        #: topic -> the storage's [MCAP channel id, messages written] of its connection
+        self._slots: Dict[str, List[int]] = {}
         for name, (type_name, qos) in self.topics.items():
-            self._connections[name] = writer.add_connection(
+            conn = self._connections[name] = writer.add_connection(
                 name, type_name, typestore=self._typestore,
                 offered_qos_profiles=[to_rosbags(qos)])
-        self._counts = {name: 0 for name in self.topics}
-        self._last_flush_ns: Optional[int] = None
+            self._slots[name] = self._storage.slots[conn.id]
         self._closed = False
         self._in_write = False
         self._pending_signal: Optional[int] = None
@@ -222,7 +231,7 @@ class BagRecorder:
 
     @property
     def message_counts(self) -> Dict[str, int]:
-        return dict(self._counts)
+        return {name: slot[1] for name, slot in self._slots.items()}
 
     @property
     def mcap_path(self) -> Path:
@@ -232,12 +241,12 @@ class BagRecorder:
     # -- writing ----------------------------------------------------------------------
     def _serialize(self, topic, type_name, msg):
         if isinstance(msg, (bytes, bytearray, memoryview)):
-            return bytes(msg)
+            return msg if msg.__class__ is bytes else bytes(msg)
         got = getattr(msg, '__msgtype__', None)
         if got is not None:
             if got != type_name:
                 raise RecorderError(f'topic {topic} records {type_name}, got a {got} message')
-            return self._typestore.serialize_cdr(msg, type_name)
+            return bytes(self._typestore.serialize_cdr(msg, type_name))
         try:  # an rclpy message (real ROS 2 machine)
             from rclpy.serialization import serialize_message
         except ImportError:
@@ -249,32 +258,102 @@ class BagRecorder:
         ``log_time_ns``."""
         if self._closed:
             raise RecorderError(f'bag {self.path} is closed')
-        if topic not in self.topics:
+        slot = self._slots.get(topic)
+        if slot is None:
             raise RecorderError(f'topic {topic} is not recorded in {self.path} '
                                 f'(recorded: {sorted(self.topics)})')
-        if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int) or log_time_ns < 0:
-            raise RecorderError(f'log time must be a non-negative int of ns, got {log_time_ns!r}')
-        data = self._serialize(topic, self.topics[topic][0], msg)
+        if log_time_ns.__class__ is not int or log_time_ns < 0:
+            log_time_ns = self._checked_time(log_time_ns)
+        self._append(slot, self._serialize(topic, self.topics[topic][0], msg), log_time_ns)
+
+    @staticmethod
+    def _checked_time(t):
+        if isinstance(t, bool) or not isinstance(t, int) or t < 0:
+            raise RecorderError(f'log time must be a non-negative int of ns, got {t!r}')
+        return int(t)
+
+    def _append(self, slot: List[int], data, t: int):
+        """The hot path: CDR ``data`` at (checked) log time ``t`` on the channel of ``slot``
+        (its sequence counts from 1), straight into the MCAP chunk in progress; then the
+        flush interval.  A SIGTERM/SIGINT that comes meanwhile is handled after it."""
         self._in_write = True
         try:
-            self._writer.write(self._connections[topic], log_time_ns, data)
-            self._counts[topic] += 1
-            if self.flush_interval_ns is not None:
-                if self._last_flush_ns is None:
-                    self._last_flush_ns = log_time_ns
-                elif log_time_ns - self._last_flush_ns >= self.flush_interval_ns:
-                    self._writer.storage.flush()
-                    self._last_flush_ns = log_time_ns
+            n = slot[1] = slot[1] + 1
+            cid = slot[0]
+            m = self._mcap
+            chunk = m.chunk
+            ix = m.index.get(cid)
+            if ix is None:
+                ix = m.index[cid] = []
+            ix.append(t)
+            ix.append(len(chunk))
+            chunk += _PACK_MESSAGE(5, 22 + len(data), cid, n & 0xFFFFFFFF, t, t)
+            chunk += data
+            if len(chunk) > m.chunk_size:
+                m.finish_chunk()   # written and flushed to the OS
+            if t >= self._flush_due_ns:
+                self._flush_due(t)
         finally:
             self._in_write = False
         if self._pending_signal is not None:
             signum, self._pending_signal = self._pending_signal, None
             self._close_and_redeliver(signum, None)
 
+    def _flush_due(self, t: int):
+        """The flush interval: the first message starts it; a message ``flush_interval_ns``
+        or more after the last flush ends the chunk in progress."""
+        if self._last_flush_ns is not None:
+            self._storage.flush()
+        self._last_flush_ns = t
+        self._flush_due_ns = t + self._flush_interval_ns
+
+    @property
+    def flush_interval_ns(self) -> Optional[int]:
+        return self._flush_interval_ns
+
+    @flush_interval_ns.setter
+    def flush_interval_ns(self, value: Optional[int]):
+        self._flush_interval_ns = value
+        if value is None:
+            self._flush_due_ns = _NEVER
+        elif self._last_flush_ns is None:
+            self._flush_due_ns = -1   # the first message starts the interval
+        else:
+            self._flush_due_ns = self._last_flush_ns + value
+
     def flush(self):
         """End the chunk in progress: everything written so far survives a kill."""
         if not self._closed:
-            self._writer.storage.flush()
+            self._storage.flush()
+
+    def make_tap(self, serializers: Optional[Mapping[str, Any]] = None):
+        """A callback for :meth:`EmbeddedContext.add_tap
+        <biped_sim.ros.runtime.EmbeddedContext.add_tap>` that records this bag's topics
+        (each message at the sim time of its publication).  ``serializers``: ``{type name:
+        fn(msg) -> CDR bytes}`` to use instead of the typestore's ``serialize_cdr`` (they
+        must give its bytes)."""
+        serializers = serializers or {}
+        table = {}
+        for name, (type_name, _) in self.topics.items():
+            ser = serializers.get(type_name) or functools.partial(self._serialize, name,
+                                                                  type_name)
+            table[name] = (self._slots[name], type_name, ser)
+        append = self._append
+
+        def tap(topic, type_name, msg, t_ns):
+            if self._closed:
+                raise RecorderError(f'bag {self.path} is closed')
+            entry = table.get(topic)
+            if entry is None:
+                raise RecorderError(f'topic {topic} is not recorded in {self.path}')
+            slot, want, ser = entry
+            if type_name != want:
+                raise RecorderError(f'topic {topic} carries {type_name}; the bag records '
+                                    f'{want}')
+            if t_ns.__class__ is not int or t_ns < 0:
+                t_ns = self._checked_time(t_ns)
+            append(slot, ser(msg), t_ns)
+        return tap
 
     # -- taps ---------------------------------------------------------------------------
     def attach(self, context):
@@ -285,13 +364,7 @@ class BagRecorder:
             if have is not None and have != type_name:
                 raise RecorderError(f'topic {name} is {have} in the context, {type_name} here')
 
-        def tap(topic, type_name, msg, t_ns):
-            if type_name != self.topics[topic][0]:
-                raise RecorderError(f'topic {topic} carries {type_name}; the bag records '
-                                    f'{self.topics[topic][0]}')
-            self.write(topic, msg, t_ns)
-
-        handle = context.add_tap(tap, topics=self.topics.keys())
+        handle = context.add_tap(self.make_tap(), topics=self.topics.keys())
         self._taps.append((context, handle))
         return handle
 
@@ -327,12 +400,24 @@ class BagRecorder:
         self.detach()
         self._restore_handlers()
         try:
+            self._sync_writer()
             self._writer.close()
         except Exception as exc:  # keep what was written; report the failure
             try:
                 self._writer.abort()
             finally:
                 raise RecorderError(f'closing bag {self.path} failed: {exc}') from exc
+
+    def _sync_writer(self):
+        """Give the rosbags Writer the counts and times of the messages appended past it
+        (what its ``write`` would have kept), for ``metadata.yaml``."""
+        self._storage.flush()   # the statistics cover every message once its chunk ends
+        w, m = self._writer, self._mcap
+        for name, conn in self._connections.items():
+            w.counts[conn.id] = self._slots[name][1]
+        if m.message_count:
+            w.min_timestamp = min(w.min_timestamp, m.message_start_time)
+            w.max_timestamp = max(w.max_timestamp, m.message_end_time)
 
     def abort(self):
         """Stop without finishing (the file is left as a kill would leave it, flushed)."""
