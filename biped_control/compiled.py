@@ -110,7 +110,7 @@ def kinematic_head_k(kt, q, W_p_root, head_body, head_off, ws, WR, Wp, out):
 
 @nb.njit(**_JIT)
 def combined_torque_est_k(kt, qc, W_est, vmode, vc, t, t2, W_start, support_right, free_floating, p, iv,
-                          head_body, head_off, ref_off, ws, WR, Wp, row, tau):
+                          head_body, head_off, ref_off, ws, WR, Wp, row, tau, head_kin):
     """Eq. 24 with the head point from the vision estimate (camera mode).
 
     ``qc`` (n,): the controller's coordinates -- the joint angles and the support pivot
@@ -119,18 +119,32 @@ def combined_torque_est_k(kt, qc, W_est, vmode, vc, t, t2, W_start, support_righ
     :class:`biped_control.head_feedback.HeadFeedback`).  ``vmode`` 1 (hold): the head point
     is ``vc`` (the last estimate, world [m]); 2 (predict): the kinematic head point
     ``W_est + FK(qc)`` plus the correction ``vc``.  psi's reference is formed from
-    ``W_est`` and ``qc`` like the ideal controller's from the true state.
+    ``W_est`` and ``qc`` like the ideal controller's from the true state.  ``head_kin`` (3,)
+    receives the kinematic head point ``W_est + FK(qc)`` [m] (what predict records).
     """
+    kinematic_head_k(kt, qc, W_est, head_body, head_off, ws, WR, Wp, head_kin)
     head = np.empty(3)
-    kinematic_head_k(kt, qc, W_est, head_body, head_off, ws, WR, Wp, head)
     if vmode == 1:
         for r in range(3):
             head[r] = vc[r]
     else:
         for r in range(3):
-            head[r] = head[r] + vc[r]
+            head[r] = head_kin[r] + vc[r]
     torque_at_head_k(kt, qc, W_est, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                      head_off, ref_off, WR, Wp, row, tau)
+
+
+def root_change_shift(*, tree, kt, q, old_root, ws, WR, Wp) -> np.ndarray:
+    """World vector (3,) [m] from the sole point of ``old_root`` (side, pivot) to that of
+    the tree's own root, both in the tree ``tree`` (packed: ``kt``) at coordinates ``q``:
+    how far the support point moved at a change of support (joint angles only).  WR, Wp:
+    scratch world frames."""
+    b_new, off_new = tree.point(f"{tree.root.side}_{tree.root.pivot}")
+    b_old, off_old = tree.point(f"{old_root.side}_{old_root.pivot}")
+    shift = np.zeros(3)
+    support_shift_k(kt, q, np.int64(b_new), np.array(off_new, dtype=float), np.int64(b_old),
+                    np.array(off_old, dtype=float), ws, WR, Wp, shift)
+    return shift
 
 
 @nb.njit(**_JIT)

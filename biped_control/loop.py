@@ -28,7 +28,7 @@ from biped_sim.contact import world_frames
 from biped_sim.kernel import _joint_transforms
 
 from .compiled import (I_REF, P_OFF, combined_torque_est_k, combined_torque_k, kinematic_head_k, pack_params,
-                       reference_k, support_reference_k, support_shift_k, tree_points)
+                       reference_k, root_change_shift, support_reference_k, tree_points)
 from .head_feedback import HeadFeedback
 from .params import ControlParams
 
@@ -77,6 +77,7 @@ def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_of
     n = q.shape[0]
     dt = dt_ns * 1e-9
     W_start = ctl[1:4]
+    head_kin = np.empty(3)
     for k in range(n_steps):
         t_ns = t0_ns + k * dt_ns
         t = t_ns * 1e-9
@@ -89,7 +90,7 @@ def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_of
                 qc[j] = q[j]
             qc[0] = 0.0
             combined_torque_est_k(kt, qc, vW, vmode, vc, t, ctl[0], W_start, support_right, free_floating, p,
-                                  iv, head_body, head_off, ref_off, ws, WR, Wp, row, tau)
+                                  iv, head_body, head_off, ref_off, ws, WR, Wp, row, tau, head_kin)
             # the log is of the true state
             _joint_transforms(kt, q, ws.R, ws.ph)
             world_frames(kt, ws, WR, Wp)
@@ -258,14 +259,9 @@ class ClosedLoop:
         pl = self.plant
         if pl.root != self._root:
             if self.feedback is not None:
-                old = self._root
-                b_new, off_new = pl.tree.point(f"{pl.root.side}_{pl.root.pivot}")
-                b_old, off_old = pl.tree.point(f"{old.side}_{old.pivot}")
                 q, _ = self._controller_state()
-                shift = np.zeros(3)
-                support_shift_k(pl.kt, q, np.int64(b_new), np.array(off_new, dtype=float), np.int64(b_old),
-                                np.array(off_old, dtype=float), pl.ws, self._WR, self._Wp, shift)
-                self.feedback.on_support_change(shift)
+                self.feedback.on_support_change(root_change_shift(tree=pl.tree, kt=pl.kt, q=q, old_root=self._root,
+                                                                  ws=pl.ws, WR=self._WR, Wp=self._Wp))
                 self._sync_feedback()
             self._root = pl.root
 
@@ -338,7 +334,7 @@ class ClosedLoop:
                 if self.vision is None:
                     combined_torque_k(pl.kt, q, W, *args)
                 else:
-                    combined_torque_est_k(pl.kt, q, W, self._vmode, self._vc, *args)
+                    combined_torque_est_k(pl.kt, q, W, self._vmode, self._vc, *args, np.zeros(3))
                     _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
                     world_frames(pl.kt, pl.ws, self._WR, self._Wp)
                 log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl._mode, pl.W_p_root, np.int64(self.head_body),

@@ -99,6 +99,11 @@ def run_study(*, case: int, duration_s: float, noises, latencies, frame_rates, p
             "reference": ref, "cells": cells}
 
 
+def _cell_at(study: dict, fr, px, lat) -> dict:
+    return next(c for c in study["cells"] if c["frame_rate_hz"] == fr and c["pixel_noise_px"] == px
+                and c["latency_s"] == lat)
+
+
 def _fmt(v) -> str:
     if v is None:
         return "-"
@@ -135,8 +140,7 @@ def write_study(out: Path, study: dict) -> list[str]:
         for lat in s["latencies_s"]:
             row = []
             for px in s["noises_px"]:
-                c = next(c for c in study["cells"] if c["frame_rate_hz"] == fr and c["pixel_noise_px"] == px
-                         and c["latency_s"] == lat)
+                c = _cell_at(study, fr, px, lat)
                 row.append(f"{c['survived']}/{c['runs']}, {_fmt(c['survival_s'])} s, {_fmt(c['steps'])}, "
                            f"{_fmt(c['forward_progress_m'])} m, {_fmt(c['average_power_abs_w'])} W")
             lines.append(f"| {lat:g} | " + " | ".join(row) + " |")
@@ -171,8 +175,7 @@ def heat_maps(out: Path, study: dict) -> list[str]:
             Z = np.full((len(lats), len(noises)), np.nan)
             for i, lat in enumerate(lats):
                 for j, px in enumerate(noises):
-                    c = next(c for c in study["cells"] if c["frame_rate_hz"] == fr and c["pixel_noise_px"] == px
-                             and c["latency_s"] == lat)
+                    c = _cell_at(study, fr, px, lat)
                     v = c[key]
                     Z[i, j] = math.nan if v is None else v
                     ax.text(j, i, f"{_fmt(v)}\n{c['survived']}/{c['runs']}", ha="center", va="center", fontsize=7,

@@ -183,22 +183,14 @@ def _vision(model: Model, quick: bool) -> dict:
     # the whole cost of camera vision in the closed loop (estimator, the stops of the
     # compiled loop at every capture and release, Python per frame): the in-process walk's
     # real-time factor with the camera against ideal vision, same case and duration
-    import time
-
-    from biped_control.loop import ClosedLoop
-    from biped_control.params import control_params
+    from biped_control.walk import WalkSpec, run_walk
     from biped_vision.simulated import VisionSettings
 
-    params = control_params(model.config, case=4)
-    cam = VisionSettings(mode="camera", target="overhead")
-    dur = 1_000_000_000 if quick else 4_000_000_000
+    dur = 1.0 if quick else 4.0
     rtf = {}
-    for name, v in (("ideal", None), ("camera", cam)):
-        ClosedLoop(model, params, duration_ns=20_000_000, vision=v).run()      # load the compiled code
-        loop = ClosedLoop(model, params, duration_ns=dur, vision=v)
-        t0 = time.perf_counter()
-        res = loop.run()
-        rtf[name] = res.plant.t_ns * 1e-9 / (time.perf_counter() - t0)
+    for name, v in (("ideal", VisionSettings()), ("camera", VisionSettings(mode="camera", target="overhead"))):
+        s, _ = run_walk(WalkSpec(case=4, duration_s=dur, vision=v), cfg=model.config)   # loading not timed
+        rtf[name] = s["real_time_factor"]
     out.update(walk_camera_real_time_factor=round(rtf["camera"], 3),
                walk_ideal_real_time_factor=round(rtf["ideal"], 3),
                walk_camera_speed_ratio=round(rtf["camera"] / rtf["ideal"], 3))

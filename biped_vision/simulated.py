@@ -134,7 +134,6 @@ class SimulatedVision:
         self.lost = 0
         self.lost_reasons: dict[str, int] = {}
         self._err = []              # (t_c, pose_error (6), NEES or nan) of the good estimates
-        self._last_t = None
 
     def is_capture(self, t_ns: int) -> bool:
         return int(t_ns) % self.frame_ns == 0
@@ -166,7 +165,6 @@ class SimulatedVision:
                 truth = self._truth.pop(t_c)
                 if t_c == out.t_ns:
                     self._account(out, truth)
-        self._last_t = t
         return out
 
     def _account(self, est: PoseEstimate, truth):

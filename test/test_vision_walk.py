@@ -152,7 +152,7 @@ def test_camera_graph_equals_in_process_loop(model, tmp_path, policy, target):
     loop = ClosedLoop(model, params, duration_ns=dur, vision=v).run()
     summary, g = run_graph(model, params, dur, tmp_path, True, case=4, vision=v, handle_signals=False)
     assert np.array_equal(loop.log, g.log), "same torques -> same state, period by period"
-    assert loop.vision == {k: val for k, val in summary["vision"].items()}
+    assert loop.vision == summary["vision"]
     # frames captured every 10 ms and out 13.2 ms later, up to t = 0.4 s
     assert summary["vision"]["frames"] == 39 and summary["vision"]["mode"] == "camera"
     # the estimates are stamped with their image times and recorded when released

@@ -42,8 +42,8 @@ from typing import Dict, Optional
 import numpy as np
 
 from biped_control.compiled import (I_REF, P_OFF, REF_KINDS, combined_torque_est_k,
-                                    combined_torque_k, kinematic_head_k, pack_params, reference_k,
-                                    support_reference_k, support_shift_k, tree_points)
+                                    combined_torque_k, pack_params, reference_k, root_change_shift,
+                                    support_reference_k, tree_points)
 from biped_control.head_feedback import HeadFeedback
 from biped_control.errors import ControlError
 from biped_control.params import ControlParams, control_params
@@ -314,14 +314,12 @@ class ControllerNode(NodeBase):
         tau = self._tau
         if self.head_source == 'estimate':
             fb = self.feedback
-            kinematic_head_k(tr.kt, q, W, tr.head_body, tr.head_off, self._ws, self._WR, self._Wp,
-                             self._K)
-            fb.record_kinematic_head(t, self._K)
             self._vc[:] = fb.vc
             combined_torque_est_k(tr.kt, q, W, np.int64(fb.vmode), self._vc, t * 1e-9, self.ctl[0],
                                   self.ctl[1:4], side == 'right', self._free_floating, self.p,
                                   self.iv, tr.head_body, tr.head_off, tr.ref_off, self._ws,
-                                  self._WR, self._Wp, self._row, tau)
+                                  self._WR, self._Wp, self._row, tau, self._K)
+            fb.record_kinematic_head(t, self._K)
         else:
             combined_torque_k(tr.kt, q, W, t * 1e-9, self.ctl[0], self.ctl[1:4], side == 'right',
                               self._free_floating, self.p, self.iv, tr.head_body, tr.head_off,
@@ -346,14 +344,9 @@ class ControllerNode(NodeBase):
             self.feedback = HeadFeedback(policy=self.estimate_policy,
                                          W_support0=W + np.array([0.0, q[0], 0.0]))
         elif frame != self._frame:
-            old_side, old_pivot = T.parse_frame(self._frame)
-            b_new, off_new = tr.tree.point(f'{tr.root.side}_{tr.root.pivot}')
-            b_old, off_old = tr.tree.point(f'{old_side}_{old_pivot}')
-            shift = np.zeros(3)
-            support_shift_k(tr.kt, self._qc, np.int64(b_new), np.array(off_new, dtype=float),
-                            np.int64(b_old), np.array(off_old, dtype=float), self._ws, self._WR,
-                            self._Wp, shift)
-            self.feedback.on_support_change(shift)
+            self.feedback.on_support_change(root_change_shift(
+                tree=tr.tree, kt=tr.kt, q=self._qc, old_root=Root(*T.parse_frame(self._frame)),
+                ws=self._ws, WR=self._WR, Wp=self._Wp))
         self._frame = frame
 
     def _vision_correction(self, tr: _Tree, q, W, delta, tau):

@@ -376,21 +376,16 @@ def graph_real_time_factor(model: Model, duration_s: float = 2.0, *, case: int =
 def graph_bench(model: Model, quick: bool = False, *, case: int = 4) -> dict:
     """``biped bench`` figures of the node graph: its real-time factor with recording and,
     on the same case and duration, the in-process loop's, for comparison."""
-    from biped_control.loop import ClosedLoop
+    from biped_control.walk import WalkSpec, run_walk
 
     dur = 2.0 if quick else 10.0
     params = control_params(model.config, case=case)
     graph_real_time_factor(model, 0.02, case=case)            # load the compiled code
     rtf = graph_real_time_factor(model, dur, case=case, params=params)
-    ClosedLoop(model, params, duration_ns=20_000_000).run()
-    loop = ClosedLoop(model, params, duration_ns=int(round(dur * 1e9)))
-    t0 = time.perf_counter()
-    res = loop.run()
-    wall = time.perf_counter() - t0
-    sim = res.plant.t_ns * 1e-9
-    return {'graph_real_time_factor': round(rtf, 3), 'graph_simulated_s': round(sim, 4),
-            'graph_in_process_real_time_factor': round(sim / wall, 3) if wall > 0 else None,
-            'graph_duration_s': dur}
+    s, _ = run_walk(WalkSpec(case=case, duration_s=dur), cfg=model.config)   # loading not timed
+    return {'graph_real_time_factor': round(rtf, 3), 'graph_simulated_s': round(s['simulated_time_s'], 4),
+            'graph_in_process_real_time_factor': round(s['real_time_factor'], 3)
+            if s['real_time_factor'] else None, 'graph_duration_s': dur}
 
 
 __all__ = ['run_graph', 'walk_graph', 'graph_real_time_factor', 'graph_bench', 'GraphResult',

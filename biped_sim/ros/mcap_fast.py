@@ -76,8 +76,7 @@ class McapWriter:
     """``mcap.writer.Writer(stream, chunk_size, compression, enable_crcs=True)`` (see the
     module doc); ``compression``: 'zstd', 'lz4' or 'none'.
 
-    Hot path: :meth:`add_message` (or, cheaper, ``chunk += MESSAGE_HEADER.pack(...)`` as
-    :meth:`add_message` does it, for callers that inline it).
+    Hot path: :meth:`add_message`.
     """
 
     def __init__(self, stream, *, chunk_size: int = 1024 * 1024, compression: str = 'zstd'):
@@ -258,4 +257,4 @@ class McapWriter:
         self.finished = True
 
 
-__all__ = ['McapWriter', 'MESSAGE_HEADER', 'COMPRESSIONS']
+__all__ = ['McapWriter', 'COMPRESSIONS']

@@ -58,14 +58,13 @@ from typing import Any, Dict, Iterator, List, Mapping, NamedTuple, Optional, Tup
 
 from biped_sim.ros import RecorderError
 from biped_sim.ros import messages as _messages
-from biped_sim.ros.mcap_fast import MESSAGE_HEADER, McapWriter
+from biped_sim.ros.mcap_fast import McapWriter
 from biped_sim.ros.qos import CLOCK_QOS, QosLike, qos_profile, to_rosbags
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_FOOTER = 0x02
 _OP_CHUNK = 0x06
 _COMPRESSIONS = ('zstd', 'lz4', 'none')
-_PACK_MESSAGE = MESSAGE_HEADER.pack
 _NEVER = 1 << 64   # past every log time (uint64)
 
 
@@ -127,10 +126,13 @@ class _McapStorage:
         self.slots[connection.id] = [cid, 0]
 
     def write(self, connection, timestamp: int, data):
-        # (the recorder appends to the MCAP writer itself: BagRecorder._append)
-        slot = self.slots[connection.id]
-        slot[1] += 1
-        self._mcap.add_message(slot[0], timestamp, data, timestamp, slot[1] & 0xFFFFFFFF)
+        self.append(self.slots[connection.id], timestamp, data)
+
+    def append(self, slot: List[int], t: int, data):
+        """One message on the channel of ``slot`` ([MCAP channel id, messages written]; the
+        sequence counts from 1) at log and publish time ``t``; the recorder's hot path."""
+        n = slot[1] = slot[1] + 1
+        self._mcap.add_message(slot[0], t, data, t, n & 0xFFFFFFFF)
 
     def flush(self):
         """End the chunk in progress and hand everything to the OS."""
@@ -278,19 +280,8 @@ class BagRecorder:
         flush interval.  A SIGTERM/SIGINT that comes meanwhile is handled after it."""
         self._in_write = True
         try:
-            n = slot[1] = slot[1] + 1
-            cid = slot[0]
-            m = self._mcap
-            chunk = m.chunk
-            ix = m.index.get(cid)
-            if ix is None:
-                ix = m.index[cid] = []
-            ix.append(t)
-            ix.append(len(chunk))
-            chunk += _PACK_MESSAGE(5, 22 + len(data), cid, n & 0xFFFFFFFF, t, t)
-            chunk += data
-            if len(chunk) > m.chunk_size:
-                m.finish_chunk()   # written and flushed to the OS
+            # a completed chunk is written and flushed to the OS by the MCAP writer
+            self._storage.append(slot, t, data)
             if t >= self._flush_due_ns:
                 self._flush_due(t)
         finally:
