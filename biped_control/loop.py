@@ -13,6 +13,7 @@ estimator, exactly as the ``vision`` and ``controller`` nodes do in the node gra
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numba as nb
@@ -302,16 +303,27 @@ class ClosedLoop:
             pl.events.append(Event(t_ns, name, side, detail))
         self._ev_all_n[0] = 0
 
-    def run(self, *, progress=None, stop_requested=None) -> LoopResult:
+    def run(self, *, progress=None, stop_requested=None, wall_budget_s: float | None = None) -> LoopResult:
         """Run to the duration or a fall.  ``progress(t_ns)`` is called every chunk;
-        ``stop_requested()`` returning True ends the run early (interrupted)."""
+        ``stop_requested()`` returning True ends the run early (interrupted).  After every
+        chunk the energy books are checked (a run whose books stop closing ends as a
+        simulator failure), and a run over ``wall_budget_s`` seconds of wall-clock time
+        ends as one too (so that no single run can hang a search)."""
+
         pl = self.plant
         interrupted = False
+        t_wall0 = time.perf_counter()
         while pl.fallen is None and pl.t_ns < self.duration_ns:
+            if wall_budget_s is not None and time.perf_counter() - t_wall0 > wall_budget_s:
+                pl.simulator_failure(pl.t_ns, f"wall-clock budget of {wall_budget_s:g} s exceeded at "
+                                              f"t = {pl.t_ns * 1e-9:.3f} s simulated")
+                break
             if stop_requested is not None and stop_requested():
                 interrupted = True
                 break
-            n = min(self.CHUNK, (self.duration_ns - pl.t_ns) // pl.dt_ns)
+            # chunks end at whole seconds, where the energy books are checked
+            to_check = (pl.BOOK_CHECK_NS - pl.t_ns % pl.BOOK_CHECK_NS) // pl.dt_ns
+            n = min(self.CHUNK, to_check, (self.duration_ns - pl.t_ns) // pl.dt_ns)
             if n <= 0:
                 break
             est = None
@@ -358,6 +370,7 @@ class ClosedLoop:
                     pl._sync_books()
                 pl._last_finite = (pl.q.copy(), pl.qd.copy())
             self._after_step()
+            pl.check_books_if_due()
             if est is not None and not est.lost:
                 self.feedback.on_estimate(est.t_ns, est.W_p_H)
                 self._sync_feedback()

@@ -11,7 +11,11 @@ Definitions:
 * average power: the paper does not define it, so three are reported: signed
   (E_input / T), absolute (mean of sum_i |tau_i q_dot_i|) and positive-only (mean of
   the positive part of each tau_i q_dot_i), sampled at the start of every period;
-* losses: joint viscous, floor friction (slip), impact (floor and joint stops).
+* losses: joint viscous, floor friction (slip), impact (floor and joint stops);
+* ``fell`` is the robot falling; a run the simulator ended (``simulator_failure``: the
+  reason) is not a fall and not a result; ``support_pull_*``: what the rooted support held
+  (time, impulse of the pull, most negative normal force, episodes); ``inconsistent_contacts``:
+  the steps where no rigid-contact mode was consistent (Painleve) and the mode was held.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ SUMMARY_FIELDS = (
     "energy_utilization", "average_power_signed_w", "average_power_abs_w", "average_power_positive_w",
     "viscous_loss_j", "friction_loss_j", "impact_loss_j", "stop_impact_loss_j", "energy_residual_j",
     "slip_events", "tiptoe_time_s", "forward_progress_m", "simulated_time_s", "wall_time_s", "real_time_factor",
+    "simulator_failure", "support_pull_time_s", "support_pull_impulse_ns", "support_pull_min_force_n",
+    "support_pulls", "inconsistent_contacts",
 )
 
 
@@ -51,11 +57,14 @@ def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, dura
         codes = log[:, 8].astype(int)
         dt = plant.dt_ns * 1e-9
         tiptoe = float(np.sum((codes % 3) != 0) * dt)   # support on its toe or heel (point contact)
+    fell = plant.robot_fell
+    sim = plant.fallen if (plant.fallen is not None and plant.fallen.simulator) else None
+    pull = plant.support_pull
     out = {
         "case": case, "kpz": kpz, "d": d, "duration_s": duration_s,
-        "fell": plant.fallen is not None,
-        "fall_time_s": None if plant.fallen is None else plant.fallen.t_ns * 1e-9,
-        "fall_reason": None if plant.fallen is None else plant.fallen.reason,
+        "fell": fell,
+        "fall_time_s": plant.fallen.t_ns * 1e-9 if fell else None,
+        "fall_reason": plant.fallen.reason if fell else None,
         "interrupted": interrupted,
         "steps": steps, "step_length_m": step_len,
         "velocity_mps": progress / T if T > 0 else 0.0,
@@ -75,6 +84,10 @@ def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, dura
         "simulated_time_s": T,
         "wall_time_s": wall_time_s,
         "real_time_factor": T / wall_time_s if wall_time_s > 0 else None,
+        "simulator_failure": None if sim is None else sim.reason,
+        "support_pull_time_s": pull.time_s, "support_pull_impulse_ns": pull.impulse_ns,
+        "support_pull_min_force_n": pull.min_force_n, "support_pulls": pull.episodes,
+        "inconsistent_contacts": _count(plant.events, ("inconsistent_contact",)),
     }
     return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in out.items()}
 

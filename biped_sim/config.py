@@ -92,6 +92,7 @@ class ModelConfig:
     fall_head_height: float = 1.0
     stabilization_rate: float = 50.0
     airborne_clearance: float = 0.005
+    support_model: str = "rooted"
     source: str = field(default="<memory>", compare=False)
 
     @property
@@ -189,12 +190,19 @@ def _check_choice(path: str, value, rng, choices) -> None:
 
 
 # Open choices whose value is a [low, high] pair rather than a scalar.
-_PAIR_CHOICES = ("ankle_range", "waist_range")
+_PAIR_CHOICES = ("ankle_range", "waist_range", "hip_range")
+#: open choices that may be null (off)
+_NULLABLE_CHOICES = ("knee_stop", "knee_flexion_stop", *_PAIR_CHOICES)
+#: simulation.support_model: "rooted" is the paper's Eq. 15 (the support foot is the root and
+#: stays on the floor; a pull is held and reported), "unilateral" ends the run as a flight
+#: when the support's normal force would pull with no other contact (our rule, an option).
+SUPPORT_MODELS = ("rooted", "unilateral")
+
 REQUIRED_OPEN_CHOICES = (
     "q8_axis", "foot_length", "ankle_offset", "psi_point", "psi_reference",
     "psi_reference_offset", "psi_axes", "psi_reference_slide_time",
     "sign_t2", "sign_t3", "sign_t5", "sign_t6", "sign_t7", "sign_w8",
-    "knee_stop", "ankle_range", "waist_range", "stop_model", "stop_stiffness", "stop_damping",
+    "knee_stop", "knee_flexion_stop", "hip_range", "ankle_range", "waist_range", "stop_model", "stop_stiffness", "stop_damping",
     "exchange_requires_airborne",
     "min_step_time", "initial_free_hip", "initial_free_knee", "initial_free_ankle",
     "initial_lean",
@@ -222,7 +230,7 @@ def _open_choice(path: str, d) -> OpenChoice:
         raise ConfigError(f"{path}.value", f"expected [low, high] or null, got {value!r}", value)
     if has_r and name not in _PAIR_CHOICES and value is not None and isinstance(value, list):
         raise ConfigError(f"{path}.value", f"expected a number, got {value!r}", value)
-    if has_r and value is None and name not in ("knee_stop", *_PAIR_CHOICES):
+    if has_r and value is None and name not in _NULLABLE_CHOICES:
         raise ConfigError(f"{path}.value", "must not be null", value)
     _check_choice(f"{path}.value", value, rng, choices)
     return OpenChoice(value=_freeze(value), range=rng, choices=choices)
@@ -296,10 +304,15 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
         raise ConfigError("initial_state.support_side", f"expected 'left' or 'right', got {side!r}", side)
 
     sim = _mapping("simulation", top["simulation"])
-    _keys("simulation", sim, ("fall_head_height", "constraint_stabilization_rate", "airborne_clearance"))
+    _keys("simulation", sim, ("fall_head_height", "constraint_stabilization_rate", "airborne_clearance"),
+          optional=("support_model",))
     fall_h = _number("simulation.fall_head_height", sim["fall_head_height"], positive=True)
     rate = _number("simulation.constraint_stabilization_rate", sim["constraint_stabilization_rate"], nonneg=True)
     clear = _number("simulation.airborne_clearance", sim["airborne_clearance"], nonneg=True)
+    support_model = sim.get("support_model", "rooted")
+    if support_model not in SUPPORT_MODELS:
+        raise ConfigError("simulation.support_model",
+                          f"expected one of {', '.join(SUPPORT_MODELS)}, got {support_model!r}", support_model)
 
     return ModelConfig(
         gravity=gravity, sampling_time_ns=dt, links=MappingProxyType(links),
@@ -313,7 +326,8 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
         head_radius=_number("assumptions.head_radius", asm["head_radius"], positive=True),
         slip_damping_kf1=_number("assumptions.slip_damping_kf1", asm["slip_damping_kf1"], nonneg=True),
         open_choices=MappingProxyType(open_choices), support_side=side,
-        fall_head_height=fall_h, stabilization_rate=rate, airborne_clearance=clear, source=source,
+        fall_head_height=fall_h, stabilization_rate=rate, airborne_clearance=clear,
+        support_model=support_model, source=source,
     )
 
 

@@ -34,7 +34,10 @@ index  meaning
 9      free foot just left the floor as a lifting support (0/1): it is not put back
        on the floor by the resting check (only by a touchdown impact) until it rises
        above the clearance; this breaks the support ping-pong of a double support
-10..   joint stop k active (0/1)
+10     the rooted support is being pulled (its normal force < 0, held: Geo.rooted)
+11     the support may not start slipping before time advances: a slip started at this
+       instant made it pull (the slipping mode is inconsistent, so it sticks)
+12..   joint stop k active (0/1)
 =====  ====================================================================
 
 Both sole points of a foot lying on the floor have the same horizontal velocity
@@ -53,8 +56,9 @@ import numpy as np
 from .kernel import _JIT, _bias, _chol, _chol_solve, _joint_transforms, _mass_matrix
 
 AIR, STICK, SLIP = 0, 1, 2
-M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_STOP = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
-MAX_STOPS = 8
+M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_PULL, M_SLIPBLOCK, M_STOP = \
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12
+MAX_STOPS = 16
 MODE_LEN = M_STOP + MAX_STOPS
 MAX_ROWS = 4 + MAX_STOPS
 
@@ -68,9 +72,11 @@ F_PSTOP = 11        # power of the stop forces [W]
 F_STOP = 12         # 12.. stop forces
 F_LEN = F_STOP + MAX_STOPS
 
-# books (float64, B_LEN): integrated over the run
-B_INPUT, B_VISC, B_FRIC, B_CON, B_STOP, B_IMPACT, B_STOPIMP = 0, 1, 2, 3, 4, 5, 6
-B_LEN = 7
+# books (float64, B_LEN): integrated over the run.  B_PULL*: the rooted support's pull
+# (time [s], impulse [N s] of -N_sup while N_sup < 0, most negative N_sup [N]), each
+# interval between events taken with its start force (intervals are <= one period)
+B_INPUT, B_VISC, B_FRIC, B_CON, B_STOP, B_IMPACT, B_STOPIMP, B_PULLT, B_PULLI, B_PULLMIN = range(10)
+B_LEN = 10
 
 # fs: float state carried with the mode: [anchor y of the stick row (tree ground frame) [m],
 #     world z of the tree's ground frame [m]]
@@ -79,7 +85,8 @@ FS_LEN = 2
 
 Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
-                        "fall_head_z need_airborne clearance stop_k stop_c")
+                        "fall_head_z need_airborne clearance stop_k stop_c rooted",
+                 defaults=(False,))   # rooted: the plant always sets it from simulation.support_model
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
                             "gcache dcache gq gqd gmode gvalid adv advi")
 
@@ -93,7 +100,7 @@ def cworkspace(n: int) -> CWork:
                  gcache=z(N_EVCAND), dcache=z(N_EVCAND), gq=z(n), gqd=z(n),
                  gmode=np.zeros(MODE_LEN, dtype=np.int64), gvalid=np.zeros(1, dtype=np.int64),
                  # scratch rows of advance()/helpers, so that a step allocates nothing
-                 adv=z((32, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64))
+                 adv=z((34, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- kinematics helpers
@@ -628,10 +635,12 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
 # event kinds recorded in the event buffer
 EV_TOUCHDOWN, EV_LIFTOFF, EV_FREE_SLIP, EV_FREE_STICK, EV_SUP_POINT, EV_SUP_FLAT = 1, 2, 3, 4, 5, 6
 EV_SUP_SLIP, EV_SUP_STICK, EV_STOP_HIT, EV_STOP_RELEASE, EV_INCONSISTENT = 7, 8, 9, 10, 11
+EV_SUP_PULL, EV_SUP_PRESS = 12, 13
 EVENT_NAMES = {EV_TOUCHDOWN: "touchdown", EV_LIFTOFF: "liftoff", EV_FREE_SLIP: "free_slip",
                EV_FREE_STICK: "free_stick", EV_SUP_POINT: "support_point", EV_SUP_FLAT: "support_flat",
                EV_SUP_SLIP: "support_slip", EV_SUP_STICK: "support_stick", EV_STOP_HIT: "stop_hit",
-               EV_STOP_RELEASE: "stop_release", EV_INCONSISTENT: "inconsistent_contact"}
+               EV_STOP_RELEASE: "stop_release", EV_INCONSISTENT: "inconsistent_contact",
+               EV_SUP_PULL: "support_pull", EV_SUP_PRESS: "support_press"}
 # return codes of advance()
 R_DONE, R_EXCHANGE, R_REPIVOT, R_SUP_LIFTOFF, R_FALL_LINK, R_FALL_HEAD, R_NONFINITE, R_SINGULAR, R_EVENTS = \
     0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -724,6 +733,44 @@ def _hermite_root(g0, d0, g1, d1, h):
         else:
             hi = s
     return 0.5 * (lo + hi)
+
+
+@nb.njit(**_JIT)
+def _hermite(g0, d0, g1, d1, h, s):
+    s2 = s * s
+    s3 = s2 * s
+    return (2 * s3 - 3 * s2 + 1) * g0 + (s3 - 2 * s2 + s) * h * d0 + (-2 * s3 + 3 * s2) * g1 + (s3 - s2) * h * d1
+
+
+@nb.njit(**_JIT)
+def _touchdown_root(g0, d0, g1, d1, h):
+    """Fraction in [0, 1] of the touchdown of a sole point whose separation g goes from
+    g0 >= 0 to g1 < 0 over the step (cubic Hermite interpolant).  A point that starts on
+    the floor (g0 = 0) while separating (d0 > 0) first rises: its touchdown is where it
+    comes back down, not at the start, so a lift-off is never answered by a touchdown at
+    zero separation (the one-instant chatter of the model card)."""
+    if g0 > 0.0:
+        return _hermite_root(g0, d0, g1, d1, h)
+    if d0 <= 0.0:
+        return 0.0
+    prev = 0.0
+    up = False
+    for k in range(1, 33):
+        sk = k / 32.0
+        v = _hermite(g0, d0, g1, d1, h, sk)
+        if v > 0.0:
+            up = True
+        elif up:
+            lo, hi = prev, sk
+            for _ in range(50):
+                mid = 0.5 * (lo + hi)
+                if _hermite(g0, d0, g1, d1, h, mid) > 0.0:
+                    lo = mid
+                else:
+                    hi = mid
+            return 0.5 * (lo + hi)
+        prev = sk
+    return 0.0
 
 
 @nb.njit(**_JIT)
@@ -916,11 +963,31 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
             mode[M_FT] = 0
         if found:
             return True, R_DONE
-    nsum = F[F_LN] + F[F_LN + 1]
     # support foot
     if F[F_NSUP] < -TOL_F:
-        return False, R_SUP_LIFTOFF
-    if mode[M_Q1] == 0:
+        if not geo.rooted:
+            return False, R_SUP_LIFTOFF
+        # The paper's rooted support (Eq. 15) stays on the floor while its normal force
+        # pulls: held, recorded.  Friction needs a pressing foot, so a pulled support
+        # does not start to slip, and one that was slipping sticks (a plastic impulse
+        # on y1, as at a slip reversal).
+        if mode[M_PULL] == 0:
+            mode[M_PULL] = 1
+            _record(ev, evn, EV_SUP_PULL, 0, t)
+        if mode[M_Y1] == 1:
+            if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf_tau[0], free_buf_tau[2]) < 0:
+                return False, R_SINGULAR
+            mode[M_Y1] = 0
+            mode[M_SLIPBLOCK] = 1
+            qd[0] = 0.0
+            _record(ev, evn, EV_SUP_STICK, 0, t)
+            return True, R_DONE
+    elif mode[M_PULL] == 1:
+        mode[M_PULL] = 0
+        _record(ev, evn, EV_SUP_PRESS, 0, t)
+    # a pulled flat support is held flat: rocking onto a sole point needs the foot to press
+    # (held at one point, the other would be driven into the floor and put back at once)
+    if mode[M_Q1] == 0 and mode[M_PULL] == 0:
         n_near = F[F_NHEEL] if geo.pivot_is_toe else F[F_NTOE]
         n_pivot = F[F_NTOE] if geo.pivot_is_toe else F[F_NHEEL]
         if n_near < -TOL_F:
@@ -929,7 +996,8 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
             return True, R_DONE
         if n_pivot < -TOL_F:
             return False, R_REPIVOT
-    if mode[M_Y1] == 0 and abs(F[F_FSUP]) > geo.mu_s * F[F_NSUP] + TOL_F:
+    if mode[M_Y1] == 0 and mode[M_PULL] == 0 and mode[M_SLIPBLOCK] == 0 and \
+            abs(F[F_FSUP]) > geo.mu_s * F[F_NSUP] + TOL_F:
         mode[M_Y1] = 1
         mode[M_SS] = -1 if F[F_FSUP] > 0 else 1
         _record(ev, evn, EV_SUP_SLIP, mode[M_SS], t)
@@ -1014,6 +1082,16 @@ def _cache_store(cw, q, qd, mode, g, d):
 
 
 @nb.njit(**_JIT)
+def _pull_books(books, F, h):
+    """Add an interval of length h [s] whose start-state support normal force is F[F_NSUP]."""
+    if F[F_NSUP] < -TOL_F:
+        books[B_PULLT] += h
+        books[B_PULLI] -= F[F_NSUP] * h
+        if F[F_NSUP] < books[B_PULLMIN]:
+            books[B_PULLMIN] = F[F_NSUP]
+
+
+@nb.njit(**_JIT)
 def _note_releases(ct0, ch0, mode, ev, evn, t):
     """Record the contact points an impact released (their impulse would have pulled)."""
     if ct0 == 1 and mode[M_CT] == 0:
@@ -1047,6 +1125,10 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
     pw = A[15, :5]
     g0, d0, g1, d1 = A[16, :N_EVCAND], A[17, :N_EVCAND], A[18, :N_EVCAND], A[19, :N_EVCAND]
     gp, gdp = A[20, :N_EVCAND], A[21, :N_EVCAND]
+    # the floor level of each free sole point's event in this interval: 0, or its start
+    # height when it starts below (a Baumgarte-corrected drift of a released point), so
+    # that a point released on the floor must move down from where it is to touch down
+    base = A[32, :N_EVCAND]
     ispos = cw.advi
     for _event in range(16):
         remaining = dt - t
@@ -1059,7 +1141,8 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                     qd[i] = 0.0
             if not stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
                 return R_SINGULAR, t
-            changed, code = _force_checks(geo, mode, fs, cw.forces, ev, evn, t, kt, q, qd, ws, cw, (free_buf, tau))
+            changed, code = _force_checks(geo, mode, fs, cw.forces, ev, evn, t, kt, q, qd, ws, cw,
+                                          (free_buf, tau, books))
             if code != R_DONE:
                 return code, t
             if not changed:
@@ -1080,6 +1163,12 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 d0[c] = cw.dcache[c]
         else:
             _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos)
+        for c in range(N_EVCAND):
+            base[c] = 0.0
+        for c in range(2):
+            if g0[c] < 0.0 and math.isfinite(g0[c]):
+                base[c] = g0[c]
+                g0[c] = 0.0
         h = remaining
         if not _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
             return R_SINGULAR, t
@@ -1090,6 +1179,10 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
         if not finite:
             return R_NONFINITE, t
         _event_values(kt, geo, q1, v1, mode, fs, ws, cw, g1, d1, ispos)
+        g1_end = A[33, :N_EVCAND]      # the end values as computed (for the cache)
+        for c in range(N_EVCAND):
+            g1_end[c] = g1[c]
+            g1[c] -= base[c]
         # earliest triggered event
         best = -1
         bfrac = 2.0
@@ -1099,7 +1192,10 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             if ispos[c] == 1:
                 if c < 2 and g1[c] > -TOL_G and g0[c] <= 0.0:
                     continue            # a point resting on the floor after lift-off
-                frac = 0.0 if g0[c] <= 0.0 else _hermite_root(g0[c], d0[c], g1[c], d1[c], h)
+                if c < 2:
+                    frac = _touchdown_root(g0[c], d0[c], g1[c], d1[c], h)
+                else:
+                    frac = 0.0 if g0[c] <= 0.0 else _hermite_root(g0[c], d0[c], g1[c], d1[c], h)
             else:
                 frac = g0[c] / (g0[c] - g1[c]) if g0[c] > 0.0 else 1.0
             if frac < bfrac:
@@ -1116,8 +1212,10 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 qd[i] = v1[i]
             for c in range(5):
                 books[c] += pw[c]
+            _pull_books(books, forces_out, h)
             t += h
-            _cache_store(cw, q, qd, mode, g1, d1)
+            mode[M_SLIPBLOCK] = 0
+            _cache_store(cw, q, qd, mode, g1_end, d1)
             continue
         # locate the event: refine the fraction by re-integrating from the step start
         he = bfrac * h
@@ -1134,7 +1232,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                              q1, v1, pw):
                 return R_SINGULAR, t
             _event_values(kt, geo, q1, v1, mode, fs, ws, cw, gp, gdp, ispos)
-            ge = gp[best]
+            ge = gp[best] - base[best]
             if abs(ge) < TOL_G or ispos[best] == 0:
                 break
             if ge > 0.0:
@@ -1151,7 +1249,10 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             qd[i] = v1[i]
         for c in range(5):
             books[c] += pw[c]
+        _pull_books(books, forces_out, max(he, 0.0))
         t += max(he, 0.0)
+        if he > 0.0:
+            mode[M_SLIPBLOCK] = 0
         # apply the transition
         ct0, ch0 = mode[M_CT], mode[M_CH]
         if best < 2:

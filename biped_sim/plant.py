@@ -64,8 +64,24 @@ class GaitMode:
 
 @dataclass(frozen=True)
 class FallInfo:
+    """How a run ended before its duration.  ``simulator``: the simulator failed (event
+    chatter, a singular system, a non-finite state, energy books that stopped closing, a
+    wall-clock budget): a defect of ours, never a result about the robot, and reported as
+    such (event kind ``simulator_failure``); otherwise the robot fell (kind ``fall``)."""
     t_ns: int
     reason: str
+    simulator: bool = False
+
+
+@dataclass(frozen=True)
+class SupportPull:
+    """What the rooted support held (``simulation.support_model: rooted``): the time its
+    normal force pulled [s], the pull impulse integral(-N_sup dt) over that time [N s], the
+    most negative normal force [N] (0 if it never pulled) and the number of pull episodes."""
+    time_s: float
+    impulse_ns: float
+    min_force_n: float
+    episodes: int
 
 
 @dataclass
@@ -96,6 +112,13 @@ def stop_specs(cfg) -> list[StopSpec]:
     ks = cfg.choice("knee_stop")
     if ks is not None:
         out += [StopSpec("left_knee", float(ks), True), StopSpec("right_knee", float(ks), True)]
+    kf = cfg.choice("knee_flexion_stop")
+    if kf is not None:
+        out += [StopSpec("left_knee", float(kf), False), StopSpec("right_knee", float(kf), False)]
+    hr = cfg.choice("hip_range")
+    if hr is not None:
+        for side in ("left", "right"):
+            out += [StopSpec(f"{side}_hip", float(hr[0]), False), StopSpec(f"{side}_hip", float(hr[1]), True)]
     ar = cfg.choice("ankle_range")
     if ar is not None:
         for side in ("left", "right"):
@@ -146,6 +169,7 @@ def make_geo(model: Model, tree: KinematicTree, stops: list[StopSpec]):
         clearance=float(cfg.airborne_clearance),
         stop_k=float(cfg.choice("stop_stiffness")) if cfg.choice("stop_model") == "spring" else 0.0,
         stop_c=float(cfg.choice("stop_damping")),
+        rooted=cfg.support_model == "rooted",
     )
 
 
@@ -313,7 +337,7 @@ class Plant:
                     self._pending_exchange = True
             elif code == C.R_REPIVOT:
                 self._repivot(t_now)
-            elif code == C.R_SUP_LIFTOFF:
+            elif code == C.R_SUP_LIFTOFF:      # unilateral support model only
                 if self._mode[C.M_CT] or self._mode[C.M_CH]:
                     self._exchange(t_now, reason="support lift-off")
                 else:
@@ -326,13 +350,13 @@ class Plant:
                 return
             elif code == C.R_NONFINITE:
                 self.q, self.qd = self._last_finite[0].copy(), self._last_finite[1].copy()
-                self._fall(t_now, "non-finite state (the last finite state is kept)")
+                self.simulator_failure(t_now, "non-finite state (the last finite state is kept)")
                 break
             elif code == C.R_SINGULAR:
-                self._fall(t_now, "singular contact system (the constraint rows lost rank)")
+                self.simulator_failure(t_now, "singular contact system (the constraint rows lost rank)")
                 break
             else:
-                self._fall(t_now, "too many events inside one step")
+                self.simulator_failure(t_now, "too many events inside one step")
                 break
             if remaining <= 1e-15:
                 break
@@ -388,6 +412,53 @@ class Plant:
     def _fall(self, t_ns: int, reason: str):
         self.fallen = FallInfo(t_ns=t_ns, reason=reason)
         self.events.append(Event(t_ns, "fall", self.root.side, reason))
+
+    def simulator_failure(self, t_ns: int, reason: str):
+        """End the run because the simulator failed (see :class:`FallInfo`)."""
+        self.fallen = FallInfo(t_ns=t_ns, reason=reason, simulator=True)
+        self.events.append(Event(t_ns, "simulator_failure", self.root.side, reason))
+
+    @property
+    def robot_fell(self) -> bool:
+        return self.fallen is not None and not self.fallen.simulator
+
+    @property
+    def support_pull(self) -> SupportPull:
+        b = self._books
+        return SupportPull(time_s=float(b[C.B_PULLT]), impulse_ns=float(b[C.B_PULLI]),
+                           min_force_n=float(b[C.B_PULLMIN]),
+                           episodes=sum(1 for e in self.events if e.kind == "support_pull"))
+
+    def energy_residual(self) -> float:
+        """E_input - (E_Q - E_Q0) - losses [J]: zero up to the integration error."""
+        return self.books.input - (self.mechanical_energy() - self.E_Q0) - self.books.losses()
+
+    #: the energy books are checked at every whole second of simulated time (by the
+    #: in-process loop and the plant node alike, so that both end a diverging run alike)
+    BOOK_CHECK_NS = 1_000_000_000
+
+    def check_books_if_due(self) -> bool:
+        if self.t_ns % self.BOOK_CHECK_NS == 0:
+            return self.check_books()
+        return True
+
+    def check_books(self) -> bool:
+        """End the run as a simulator failure if the energy books stopped closing.
+
+        The books close to ~1e-6 J without torque and ~1e-3 of the input with it (tested);
+        a residual beyond 1 J + 1 % of everything booked means the state diverged (seen:
+        1e45 J with negative losses) and the run is no longer a result.  Returns True if
+        the books still close."""
+        if self.fallen is not None:
+            return True
+        b = self.books
+        scale = abs(b.input) + b.viscous + b.friction + b.impact + b.stop_impact + abs(self.E_Q0)
+        res = self.energy_residual()
+        if math.isfinite(res) and abs(res) <= 1.0 + 0.01 * scale:
+            return True
+        self.simulator_failure(self.t_ns, f"energy books stopped closing (residual {res:.3g} J against "
+                                          f"{scale:.3g} J booked)")
+        return False
 
     def _exchange(self, t_ns: int, *, reason: str):
         """The contacting foot becomes the support foot (re-rooting at it)."""

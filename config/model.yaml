@@ -71,75 +71,82 @@ assumptions:
   slip_damping_kf1: 0.0             # k_f1 of Eq. 14 [N s/m]; not given by the paper
 
 open_choices:
-  # Values: the best set of `biped search` (runs/search2: 448 CMA-ES evaluations, 6 s horizon,
-  # all five cases; see docs/search.md).  It does NOT walk: it stands on one leg and swings.
+  # Values: the set of the model card's "A 30 s walk with the rooted support" with which cases
+  # 4 and 5 walked 30 s (a CMA-ES search with the support held rooted); what each case does
+  # with it on this code: docs/search.md.
   q8_axis:
-    value: twist
+    value: roll
     choices: [twist, roll]          # twist: about the trunk axis z; roll: lateral, about y
   foot_length:
-    value: 0.2362
+    value: 0.2526
     range: [0.22, 0.28]             # heel to toe [m]
   ankle_offset:
-    value: 0.0619
+    value: 0.0563
     range: [0.04, 0.08]             # ankle ahead of the heel [m]
   psi_point:
-    value: head_top
+    value: head_centre
     choices: [head_top, head_centre]
   psi_reference:
     value: ankle
     choices: [toe, ankle, heel, contact_point]
   psi_reference_offset:
-    value: 0.0858
+    value: 0.1949
     range: [-0.1, 0.5]              # forward offset of psi's reference [m]
   psi_axes:
     value: world_parallel
     choices: [world_parallel, head_fixed]
   psi_reference_slide_time:
-    value: 0.2987
+    value: 0.3251
     range: [0.0, 0.6]               # T_ref: slide of psi's reference at an exchange [s]
-  sign_t2: {value: -1, choices: [-1, 1]}
-  sign_t3: {value: 1, choices: [-1, 1]}
+  sign_t2: {value: 1, choices: [-1, 1]}
+  sign_t3: {value: -1, choices: [-1, 1]}
   sign_t5: {value: 1, choices: [-1, 1]}
-  sign_t6: {value: 1, choices: [-1, 1]}
+  sign_t6: {value: -1, choices: [-1, 1]}
   sign_t7: {value: 1, choices: [-1, 1]}
-  sign_w8: {value: 1, choices: [-1, 1]}
+  sign_w8: {value: -1, choices: [-1, 1]}
   knee_stop:                        # knee hyperextension stop [rad]; null = off
-    value: null
+    value: 0.0637
     range: [-0.1, 0.1]
-  ankle_range:                      # anatomical ankle range [low, high] rad; null = off
+  knee_flexion_stop:                # knee flexion limit [rad] (flexion is negative: knee >= limit); null = off
     value: null
+    range: [-2.6, -0.8]             # human knee flexion reaches about 2.3-2.5 rad
+  hip_range:                        # hip range [extension, flexion] rad (thigh forward is +); null = off
+    value: null
+    range: [-0.6, 2.2]              # human: about -0.5 (extension) to 2.1 rad (flexion)
+  ankle_range:                      # anatomical ankle range [low, high] rad; null = off
+    value: [-0.8345, 0.4738]
     range: [-1.0, 1.0]
   waist_range:                      # q8 range [low, high] rad; null = off
     value: null
     range: [-1.5, 1.5]
   stop_model:                       # joint stops as unilateral constraints (plastic impact) or compliant spring-dampers
-    value: constraint
+    value: spring
     choices: [constraint, spring]
   stop_stiffness:
-    value: 1641.5624
+    value: 1257.0
     range: [200.0, 20000.0]         # N m/rad (spring stops)
   stop_damping:
-    value: 8.3479
+    value: 0.163
     range: [0.0, 200.0]             # N m s/rad (spring stops)
   exchange_requires_airborne:
     value: true
     choices: [false, true]
   min_step_time:
-    value: 0.1591
+    value: 0.1117
     range: [0.0, 0.5]               # s
   # Initial posture (model card: "upright with the free foot lifted; a step
   # stance; a small forward lean").  Anatomical angles, see docs/model.md.
   initial_free_hip:
-    value: 0.2146
+    value: 0.292
     range: [0.0, 0.4]               # free thigh forward of the pelvis [rad]
   initial_free_knee:
-    value: -0.5655
+    value: -0.3546
     range: [-0.8, 0.0]              # free knee flexion is negative [rad]
   initial_free_ankle:
-    value: 0.3831
+    value: 0.3979
     range: [-0.4, 0.4]              # free foot relative to its shank [rad]
   initial_lean:
-    value: -0.021
+    value: -0.0328
     range: [-0.1, 0.2]              # support ankle lean, positive forward [rad]
 
 initial_state:
@@ -149,4 +156,6 @@ simulation:
   fall_head_height: 1.0             # the run ends as a fall when the head top is below this [m]
   constraint_stabilization_rate: 50.0  # Baumgarte rate of the contact/stop rows [1/s]; corrects round-off drift only
   airborne_clearance: 0.005         # the free foot counts as airborne (exchange rule) once both sole points are this high [m]
-
+  support_model: rooted             # rooted: the paper's Eq. 15, the support foot never leaves the floor (a pull
+                                    # is held and reported); unilateral: a pulling support with no other contact
+                                    # ends the run as `flight` (our rule, an option)

@@ -181,6 +181,13 @@ class Replay:
         return None
 
     @property
+    def simulator_failure(self) -> Optional[BagEvent]:
+        for e in self.events:
+            if e.kind == 'simulator_failure':
+                return e
+        return None
+
+    @property
     def run_end(self) -> Optional[BagEvent]:
         ends = [e for e in self.node_events if e.kind == 'run_end']
         return ends[-1] if ends else None

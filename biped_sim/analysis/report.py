@@ -172,6 +172,12 @@ def summary_of(rep: Replay) -> dict:
         "simulated_time_s": T,
         "wall_time_s": None,
         "real_time_factor": None,
+        "simulator_failure": None if rep.simulator_failure is None else rep.simulator_failure.detail,
+        "support_pull_time_s": e.get('support_pull_time', 0.0),
+        "support_pull_impulse_ns": e.get('support_pull_impulse', 0.0),
+        "support_pull_min_force_n": e.get('support_pull_min_force', 0.0),
+        "support_pulls": sum(1 for k in ev_kinds if k == 'support_pull'),
+        "inconsistent_contacts": sum(1 for k in ev_kinds if k == 'inconsistent_contact'),
     }
     out = {k: (float(v) if isinstance(v, np.floating) else v) for k, v in out.items()}
     assert tuple(out) == SUMMARY_FIELDS

@@ -301,6 +301,8 @@ class PlantNode(NodeBase):
         le = pl.link_energies()
         data = (b.input, b.viscous, b.friction, b.impact, b.stop_impact, b.constraint_work,
                 b.stop_work, le.E_p, le.E_k, le.E_v, le.E_Q, pl.E_Q0)
+        sp = pl.support_pull
+        data += (sp.time_s, sp.impulse_ns, sp.min_force_n)
         self._pub['/energy'].publish(self.wire.float64_array(data, _ENERGY_DIMS))
 
     def _publish_contacts(self, stamp: int):
@@ -314,7 +316,7 @@ class PlantNode(NodeBase):
 
     def _publish_run_end(self, reason: str):
         pl = self.plant
-        level = 0 if reason == 'duration' else (2 if reason == 'fall' else 1)
+        level = 0 if reason == 'duration' else (2 if reason in ('fall', 'simulator_failure') else 1)
         self._event(level, 'run_end', reason, pl.t_ns, pl.root.side, steps=pl.steps,
                     sim_time_s=repr(pl.t_ns * 1e-9), command_timeouts=self.command_timeouts)
 
@@ -366,9 +368,10 @@ class PlantNode(NodeBase):
         self._applied = self._cmd
         self._side_at_step = pl.root.side
         pl.step(tau=tau)
+        pl.check_books_if_due()
         final = None
         if pl.fallen is not None:
-            final = 'fall'
+            final = 'simulator_failure' if pl.fallen.simulator else 'fall'
         elif pl.t_ns + self.dt_ns > self.duration_ns:
             final = 'duration'
         self._publish_state(final)

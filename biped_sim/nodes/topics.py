@@ -60,7 +60,10 @@ SUPPORT_JOINT_NAMES: Tuple[str, ...] = ('support_x', 'support_y', 'support_z', '
 #: Layout of /energy (one labelled dimension of size 1 per element) [J].
 ENERGY_FIELDS: Tuple[str, ...] = (
     'input', 'viscous', 'friction', 'impact', 'stop_impact', 'constraint_work', 'stop_work',
-    'potential', 'rotational', 'translational', 'mechanical', 'initial_mechanical')
+    'potential', 'rotational', 'translational', 'mechanical', 'initial_mechanical',
+    'support_pull_time', 'support_pull_impulse', 'support_pull_min_force')
+#: (the last three are not energies: the rooted support's pull time [s], impulse [N s] and
+#: most negative normal force [N], carried with the books so that a bag has them)
 
 #: ``values`` keys every /gait/events status carries (others per kind: see EVENT_KINDS).
 EVENT_VALUE_KEYS: Tuple[str, ...] = ('t_ns', 'side')
@@ -80,6 +83,13 @@ EVENT_KINDS: Dict[str, Tuple[int, str]] = {
     'exchange': (0, 'support exchange: the contacting foot became the support (re-rooting)'),
     'repivot': (0, 'the flat support foot rocked onto its other sole point'),
     'fall': (2, 'the run ended in a fall (message: the reason)'),
+    'simulator_failure': (2, 'the simulator failed and ended the run (message: the reason): a defect '
+                             'of the simulator, not a result'),
+    'support_pull': (1, 'the rooted support\'s normal force started to pull (held on the floor, '
+                        'as Eq. 15 has it; simulation.support_model)'),
+    'support_press': (0, 'the rooted support presses on the floor again'),
+    'inconsistent_contact': (1, 'no rigid-contact mode of the free foot was consistent '
+                                '(Painleve); the mode was held for the step'),
     'command_timeout': (1, 'no torque command within command_timeout_s (wall clock); the '
                            'timeout policy was applied for that control period (values: '
                            'policy, waited_s)'),
