@@ -315,7 +315,10 @@ def _search_args(p):
     p.add_argument("--out", default="runs/search", help="output directory (default runs/search)")
     p.add_argument("--resume", action="store_true", help="continue the search saved in --out")
     p.add_argument("--seed", type=int, default=1, help="optimiser seed (default 1)")
-    p.add_argument("--horizon", type=float, default=8.0, help="simulated seconds per case and candidate (default 8)")
+    p.add_argument("--horizon", default="8", help="simulated seconds per case and candidate (default 8), or a "
+                   "schedule that lengthens it: '10:300,20:600,30' (10 s up to evaluation 300, 20 s up to 600, "
+                   "then 30 s)")
+    p.add_argument("--sigma", type=float, default=0.25, help="CMA-ES initial step in the unit cube (default 0.25)")
     p.add_argument("--cases", default="1,2,3,4,5", help="cases every candidate is scored on")
     p.add_argument("--popsize", type=int, help="CMA-ES population (default: cma's)")
 
@@ -330,9 +333,14 @@ def cmd_search(args) -> int:
         return _fail(f"--cases must be comma-separated integers, got {args.cases!r}")
     if not cases or any(c not in cfg.cases for c in cases):
         return _fail(f"unknown case(s) in {args.cases!r}; the paper has cases {sorted(cfg.cases)}")
-    if args.budget < 1 or args.jobs < 1 or not args.horizon > 0:
-        return _fail(f"--budget, --jobs and --horizon must be positive, got {args.budget}, {args.jobs}, "
-                     f"{args.horizon}")
+    from .search import parse_horizons
+    try:
+        parse_horizons(args.horizon)
+    except ValueError as exc:
+        return _fail(f"--horizon: {exc}")
+    if args.budget < 1 or args.jobs < 1 or not 0 < args.sigma <= 1:
+        return _fail(f"--budget and --jobs must be positive and --sigma in (0, 1], got {args.budget}, "
+                     f"{args.jobs}, {args.sigma}")
     try:
         out = _writable_dir(args.out)
     except UsageError as exc:
@@ -341,7 +349,7 @@ def cmd_search(args) -> int:
         return _fail(f"--resume: no saved search in {out}")
     best = run_search(out=out, budget=args.budget, jobs=args.jobs, seed=args.seed, horizon_s=args.horizon,
                       cases=cases, config=getattr(args, "config", None), resume=args.resume,
-                      popsize=args.popsize, progress=lambda m: print(m, file=sys.stderr))
+                      popsize=args.popsize, sigma0=args.sigma, progress=lambda m: print(m, file=sys.stderr))
     print(f"best score {best['score']:.3f} of 4 after {best.get('eval')} evaluations; "
           f"config: {out / 'best_config.yaml'}")
     return 0

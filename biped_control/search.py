@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from biped_sim.config import DEFAULT_MODEL_PATH, ModelConfig, load_model, with_choices
+from biped_sim.config import _NULLABLE_CHOICES, _PAIR_CHOICES, DEFAULT_MODEL_PATH, ModelConfig, load_model, with_choices
 from biped_sim.model import model_from_config
 
 from .loop import L_HEADZ, L_WAISTZ, ClosedLoop
@@ -57,9 +57,9 @@ def search_space(cfg: ModelConfig) -> list[Var]:
             continue
         if oc.choices is not None:
             out.append(Var(name, "choice", choices=tuple(oc.choices)))
-        elif name in ("ankle_range", "waist_range"):
+        elif name in _PAIR_CHOICES:
             out.append(Var(name, "pair", oc.range[0], oc.range[1]))
-        elif name == "knee_stop":
+        elif name in _NULLABLE_CHOICES:
             out.append(Var(name, "optional", oc.range[0], oc.range[1]))
         else:
             out.append(Var(name, "float", oc.range[0], oc.range[1]))
@@ -117,19 +117,27 @@ def encode(space: list[Var], vals: dict) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ scoring
 
-def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float) -> dict:
-    """Walk one case for ``horizon_s``; the raw figures the score is built from."""
+#: wall-clock budget of one case-walk in a search [s] (a run over it ends as a simulator
+#: failure, so that no candidate can hang the search); the walks run at >= 1x real time
+WALK_WALL_BUDGET_S = 240.0
+
+
+def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float,
+                  wall_budget_s: float | None = WALK_WALL_BUDGET_S) -> dict:
+    """Walk one case for ``horizon_s``; the raw figures the score is built from.
+    ``simulator``: True when the simulator ended the run (its reason in ``reason``)."""
     model = model_from_config(cfg)
     loop = ClosedLoop(model, control_params(cfg, case=case), duration_ns=int(horizon_s * 1e9))
-    res = loop.run()
+    res = loop.run(wall_budget_s=wall_budget_s)
     p = res.plant
     log = res.log
     T = p.t_ns * 1e-9
     head_above = float(np.mean(log[:, L_HEADZ] - log[:, L_WAISTZ])) if len(log) else 0.0
     pel = np.asarray(p.support_positions)
     forward_steps = int(np.sum(np.diff(pel) > 0.05)) if len(pel) > 1 else 0
-    return {"case": case, "time_s": T, "fell": p.fallen is not None,
-            "reason": None if p.fallen is None else p.fallen.reason.split(":")[0],
+    sim = p.fallen is not None and p.fallen.simulator
+    return {"case": case, "time_s": T, "fell": p.robot_fell, "simulator": sim,
+            "reason": None if p.fallen is None else ("simulator: " if sim else "") + p.fallen.reason.split(":")[0],
             "steps": p.steps, "forward_steps": forward_steps,
             "progress_m": float(pel[-1] - pel[0]) if len(pel) else 0.0,
             "head_above_waist_m": head_above}
@@ -160,7 +168,8 @@ def _evaluate(job):
         try:
             out.append(evaluate_case(cfg, c, horizon))
         except Exception as exc:  # a candidate that crashes the plant scores zero, with the reason kept
-            out.append({"case": c, "time_s": 0.0, "fell": True, "reason": f"error: {exc}", "steps": 0,
+            out.append({"case": c, "time_s": 0.0, "fell": False, "simulator": True,
+                        "reason": f"simulator: error: {exc}", "steps": 0,
                         "forward_steps": 0, "progress_m": 0.0, "head_above_waist_m": 0.0})
     return out
 
@@ -183,10 +192,47 @@ def load_model_text_check(text: str) -> None:
     parse_model(yaml.safe_load(text), source="<search result>")
 
 
-def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s: float = 8.0,
+def parse_horizons(text: str) -> list[tuple[float, int | None]]:
+    """``"10:300,20:600,30"``: horizon 10 s up to evaluation 300, 20 s up to 600, then 30 s.
+    A single number is one horizon for the whole search.  Raises ValueError."""
+    out = []
+    parts = [p.strip() for p in str(text).split(",") if p.strip()]
+    if not parts:
+        raise ValueError(f"no horizon in {text!r}")
+    for i, part in enumerate(parts):
+        h, _, until = part.partition(":")
+        hv = float(h)
+        if not hv > 0:
+            raise ValueError(f"a horizon must be positive, got {h!r}")
+        if until:
+            uv = int(until)
+            if uv < 1 or (out and out[-1][1] is not None and uv <= out[-1][1]):
+                raise ValueError(f"evaluation counts must increase, got {until!r}")
+        elif i != len(parts) - 1:
+            raise ValueError(f"only the last horizon may omit its ':evaluations', got {part!r}")
+        out.append((hv, int(until) if until else None))
+    return out
+
+
+def horizon_at(schedule: list[tuple[float, int | None]], n_eval: int) -> float:
+    """The horizon [s] for the next evaluation after ``n_eval`` done."""
+    for h, until in schedule:
+        if until is None or n_eval < until:
+            return h
+    return schedule[-1][0]
+
+
+def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.0,
                cases=(1, 2, 3, 4, 5), config: str | None = None, resume: bool = False, popsize: int | None = None,
                sigma0: float = 0.25, progress=print) -> dict:
+    """CMA-ES over the open choices.  ``horizon_s``: seconds, or a schedule (see
+    :func:`parse_horizons`) that lengthens the horizon as the search goes, so that long walks
+    are what it learns from; the best is kept per horizon and ``best_config.yaml`` is the best
+    at the longest horizon reached.  Simulator failures are counted, never hidden."""
     import cma
+
+    schedule = parse_horizons(horizon_s) if isinstance(horizon_s, str) else (
+        list(horizon_s) if isinstance(horizon_s, (list, tuple)) else [(float(horizon_s), None)])
 
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_model(config)
@@ -197,6 +243,7 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s: f
         with open(state_path, "rb") as fh:
             st = pickle.load(fh)
         es, n_eval, best = st["es"], st["n_eval"], st["best"]
+        sim_failures, walks = st.get("sim_failures", 0), st.get("walks", 0)
         progress(f"resuming after {n_eval} evaluations (best score {best['score']:.3f})")
     else:
         x0 = encode(space, {v.name: cfg.choice(v.name) for v in space})
@@ -205,36 +252,46 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s: f
             opts["popsize"] = popsize
         es = cma.CMAEvolutionStrategy(x0, sigma0, opts)
         n_eval, best = 0, {"score": -1.0}
+        sim_failures, walks = 0, 0
         with open(trace_path, "w", newline="") as fh:
-            csv.writer(fh).writerow(["eval", "score"] + [f"case{c}_{k}" for c in cases
+            csv.writer(fh).writerow(["eval", "horizon_s", "score"] + [f"case{c}_{k}" for c in cases
                                                           for k in ("time", "steps", "progress", "reason")]
                                     + ["values"])
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         while n_eval < budget:
+            horizon = horizon_at(schedule, n_eval)
+            if best.get("horizon_s", horizon) != horizon:
+                best = {"score": -1.0, "previous": best}     # scores of another horizon do not compare
             X = es.ask()
             cands = [decode(space, x) for x in X]
-            jobs_ = [(config, v, list(cases), horizon_s) for v in cands]
+            jobs_ = [(config, v, list(cases), horizon) for v in cands]
             results = list(pool.map(_evaluate, jobs_))
-            scores = [sum(case_score(r, horizon_s) for r in rs) / len(cases) for rs in results]
+            scores = [sum(case_score(r, horizon) for r in rs) / len(cases) for rs in results]
             es.tell(X, [-s for s in scores])   # cma minimises
             with open(trace_path, "a", newline="") as fh:
                 w = csv.writer(fh)
                 for v, rs, s in zip(cands, results, scores):
                     n_eval += 1
-                    w.writerow([n_eval, f"{s:.4f}"] + [x for r in rs for x in
+                    walks += len(rs)
+                    sim_failures += sum(1 for r in rs if r.get("simulator"))
+                    w.writerow([n_eval, horizon, f"{s:.4f}"] + [x for r in rs for x in
                                (f"{r['time_s']:.2f}", r["steps"], f"{r['progress_m']:.2f}", r["reason"])]
                                + [json.dumps(v)])
                     if s > best["score"]:
-                        best = {"score": s, "values": v, "results": rs, "eval": n_eval}
+                        best = {"score": s, "values": v, "results": rs, "eval": n_eval, "horizon_s": horizon,
+                                "previous": best.get("previous")}
             with open(state_path, "wb") as fh:
-                pickle.dump({"es": es, "n_eval": n_eval, "best": best}, fh)
+                pickle.dump({"es": es, "n_eval": n_eval, "best": best, "sim_failures": sim_failures,
+                             "walks": walks}, fh)
             write_config(out / "best_config.yaml", config, best["values"],
                          note=f"biped search: best of {n_eval} evaluations, score {best['score']:.3f} "
-                              f"(horizon {horizon_s} s, cases {list(cases)})")
-            (out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
-            progress(f"{n_eval}/{budget} evaluations, best score {best['score']:.3f} "
-                     f"(max 4), {time.perf_counter() - t0:.0f} s")
+                              f"(horizon {horizon} s, cases {list(cases)})")
+            (out / "best.json").write_text(json.dumps(dict(best, simulator_failures=sim_failures, walks=walks),
+                                                      indent=2) + "\n")
+            progress(f"{n_eval}/{budget} evaluations (horizon {horizon:g} s), best score {best['score']:.3f} "
+                     f"(max 4), simulator failures {sim_failures} of {walks} walks, "
+                     f"{time.perf_counter() - t0:.0f} s")
     plot_trace(trace_path, out / "score.png")
     return best
 

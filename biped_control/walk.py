@@ -128,8 +128,12 @@ def write_outputs(out: Path, summary: dict, res: LoopResult, *, plots_on: bool =
 
 def one_line(summary: dict) -> str:
     s = summary
-    state = (f"FELL at {s['fall_time_s']:.2f} s ({s['fall_reason']})" if s["fell"]
-             else ("interrupted" if s["interrupted"] else "no fall"))
+    if s.get("simulator_failure"):
+        state = f"SIMULATOR FAILURE at {s['simulated_time_s']:.2f} s ({s['simulator_failure']}; not a result)"
+    elif s["fell"]:
+        state = f"FELL at {s['fall_time_s']:.2f} s ({s['fall_reason']})"
+    else:
+        state = "interrupted" if s["interrupted"] else "no fall"
     return (f"case {s['case']} (Kp_z={s['kpz']:g}, D={s['d']:g}): {state}; {s['simulated_time_s']:.2f} s, "
             f"{s['steps']} steps, {s['forward_progress_m']:.2f} m, step {s['step_length_m']:.3f} m, "
             f"{s['velocity_mps']:.3f} m/s, E_in {s['input_energy_j']:.0f} J, eta {s['energy_utilization'] or 0:.3f}, "
