@@ -37,7 +37,10 @@ index  meaning
 10     the rooted support is being pulled (its normal force < 0, held: Geo.rooted)
 11     the support may not start slipping before time advances: a slip started at this
        instant made it pull (the slipping mode is inconsistent, so it sticks)
-12..   joint stop k active (0/1)
+12     hold: the force-decided transitions came back to a mode already visited at this
+       instant (a cycle: no mode is consistent, as in the Painleve case); the current mode
+       is held until time advances, and ``inconsistent_contact`` is recorded
+13..   joint stop k active (0/1)
 =====  ====================================================================
 
 Both sole points of a foot lying on the floor have the same horizontal velocity
@@ -56,8 +59,9 @@ import numpy as np
 from .kernel import _JIT, _bias, _chol, _chol_solve, _joint_transforms, _mass_matrix
 
 AIR, STICK, SLIP = 0, 1, 2
-M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_PULL, M_SLIPBLOCK, M_STOP = \
-    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12
+(M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_PULL, M_SLIPBLOCK, M_HOLD,
+ M_STOP) = range(14)
+MAX_VISITED = 24    # modes remembered at one instant (cycle detection)
 MAX_STOPS = 16
 MODE_LEN = M_STOP + MAX_STOPS
 MAX_ROWS = 4 + MAX_STOPS
@@ -88,7 +92,7 @@ Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_t
                         "fall_head_z need_airborne clearance stop_k stop_c rooted",
                  defaults=(False,))   # rooted: the plant always sets it from simulation.support_model
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid adv advi")
+                            "gcache dcache gq gqd gmode gvalid adv advi vis visn")
 
 
 def cworkspace(n: int) -> CWork:
@@ -100,7 +104,9 @@ def cworkspace(n: int) -> CWork:
                  gcache=z(N_EVCAND), dcache=z(N_EVCAND), gq=z(n), gqd=z(n),
                  gmode=np.zeros(MODE_LEN, dtype=np.int64), gvalid=np.zeros(1, dtype=np.int64),
                  # scratch rows of advance()/helpers, so that a step allocates nothing
-                 adv=z((34, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64))
+                 adv=z((34, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64),
+                 # the modes visited at the current instant (cycle detection in advance())
+                 vis=np.zeros((MAX_VISITED, MODE_LEN), dtype=np.int64), visn=np.zeros(1, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- kinematics helpers
@@ -648,6 +654,7 @@ N_EVCAND = 5 + MAX_STOPS
 TOL_F = 1e-9        # N: force thresholds (a contact force of -1e-9 N is still zero)
 TOL_G = 1e-11       # m, m/s, rad: event location tolerance
 TOL_P = 1e-9        # N s: an impulse of -1e-9 N s is round-off, not a pull
+V_WILD = 1e4        # rad/s, m/s: a rate no interval of a slipping support may reach (an ill-posed slip)
 EVBUF = 64
 
 
@@ -930,6 +937,8 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     mode selection consistent when a transition changes the torques (and so avoids
     lift-off/touch-down chatter within one step).
     """
+    if mode[M_HOLD] == 1:
+        return False, R_DONE
     world_frames(kt, ws, cw.WR, cw.Wp)
     rootz = fs[FS_ROOTZ]
     if mode[M_Q1] == 1:
@@ -1082,6 +1091,35 @@ def _cache_store(cw, q, qd, mode, g, d):
 
 
 @nb.njit(**_JIT)
+def _new_instant(cw, mode):
+    """Time advanced: forget the modes visited and the holds of the last instant."""
+    mode[M_SLIPBLOCK] = 0
+    mode[M_HOLD] = 0
+    cw.visn[0] = 0
+
+
+@nb.njit(**_JIT)
+def _visit(cw, mode):
+    """Remember ``mode`` as visited at this instant; True if it was visited already (a cycle
+    of transitions).  The hold flags are not part of the comparison."""
+    m = mode.shape[0]
+    for v in range(cw.visn[0]):
+        same = True
+        for i in range(m):
+            if i != M_SLIPBLOCK and i != M_HOLD and cw.vis[v, i] != mode[i]:
+                same = False
+                break
+        if same:
+            return True
+    k = cw.visn[0]
+    if k < MAX_VISITED:
+        for i in range(m):
+            cw.vis[k, i] = mode[i]
+        cw.visn[0] = k + 1
+    return False
+
+
+@nb.njit(**_JIT)
 def _pull_books(books, F, h):
     """Add an interval of length h [s] whose start-state support normal force is F[F_NSUP]."""
     if F[F_NSUP] < -TOL_F:
@@ -1130,10 +1168,15 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
     # that a point released on the floor must move down from where it is to touch down
     base = A[32, :N_EVCAND]
     ispos = cw.advi
+    _new_instant(cw, mode)
     for _event in range(16):
         remaining = dt - t
         if remaining <= 1e-15:
             break
+        if mode[M_HOLD] == 0 and _visit(cw, mode):
+            # an event at this same instant led back to a mode already visited here
+            mode[M_HOLD] = 1
+            _record(ev, evn, EV_INCONSISTENT, 1, t)
         # first stage and the force-decided transitions at the start state
         for _it in range(12):
             for i in range(n):
@@ -1147,6 +1190,9 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 return code, t
             if not changed:
                 break
+            if _visit(cw, mode):
+                mode[M_HOLD] = 1
+                _record(ev, evn, EV_INCONSISTENT, 1, t)
         for i in range(F_LEN):
             forces_out[i] = cw.forces[i]
         for i in range(n):
@@ -1174,10 +1220,33 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             return R_SINGULAR, t
         finite = True
         for i in range(n):
-            if not (math.isfinite(q1[i]) and math.isfinite(v1[i])):
+            if not (math.isfinite(q1[i]) and math.isfinite(v1[i]) and abs(v1[i]) < V_WILD):
                 finite = False
         if not finite:
-            return R_NONFINITE, t
+            if mode[M_Y1] == 1 and mode[M_SLIPBLOCK] == 0:
+                # A slipping support whose interval blows up: with the kinetic friction fed
+                # back through its own normal force the slipping mode is ill-posed (the
+                # support's Painleve case).  It sticks instead, by a plastic tangential
+                # impulse at the start of the interval, and the interval is redone.
+                for i in range(n):
+                    q[i] = q0[i]
+                    qd[i] = v0[i]
+                if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf, books) < 0:
+                    return R_SINGULAR, t
+                mode[M_Y1] = 0
+                mode[M_SLIPBLOCK] = 1
+                qd[0] = 0.0
+                _record(ev, evn, EV_SUP_STICK, 0, t)
+                _record(ev, evn, EV_INCONSISTENT, 2, t)
+                continue
+            if mode[M_Y1] == 1 or not math.isfinite(v1[0]):
+                return R_NONFINITE, t
+            wild = False
+            for i in range(n):
+                if not (math.isfinite(q1[i]) and math.isfinite(v1[i])):
+                    wild = True
+            if wild:
+                return R_NONFINITE, t
         _event_values(kt, geo, q1, v1, mode, fs, ws, cw, g1, d1, ispos)
         g1_end = A[33, :N_EVCAND]      # the end values as computed (for the cache)
         for c in range(N_EVCAND):
@@ -1214,7 +1283,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 books[c] += pw[c]
             _pull_books(books, forces_out, h)
             t += h
-            mode[M_SLIPBLOCK] = 0
+            _new_instant(cw, mode)
             _cache_store(cw, q, qd, mode, g1_end, d1)
             continue
         # locate the event: refine the fraction by re-integrating from the step start
@@ -1252,7 +1321,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
         _pull_books(books, forces_out, max(he, 0.0))
         t += max(he, 0.0)
         if he > 0.0:
-            mode[M_SLIPBLOCK] = 0
+            _new_instant(cw, mode)
         # apply the transition
         ct0, ch0 = mode[M_CT], mode[M_CH]
         if best < 2:
