@@ -72,7 +72,10 @@ def test_visual_lifting_is_jacobian_transpose_of_the_head_force(model, rng):
 
 
 def test_feedforward_terms_in_isolation(model):
-    cp = control_params(model.config, case=5)          # D = 1.0
+    # the formulas as the paper writes them: every sign open choice +1 (the model file's
+    # defaults may flip some; test_feedforward_scales_with_d_and_signs_flip_each_term checks those)
+    cfg = with_choices(model.config, **{f"sign_{k}": 1 for k in ("t2", "t3", "t5", "t6", "t7", "w8")})
+    cp = control_params(cfg, case=5)                   # D = 1.0
     f = cp.ff
     # at the exchange instant t = t2: sin terms are 0, cos terms 1
     tau = feedforward_torque(t=2.0, t2=2.0, q7=0.0, free_floating=True, support_side="left", params=cp)
