@@ -1327,7 +1327,7 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
         put('/gait/support_side', w.string('left'), 0)
         put('/gait/mode', w.string('flat-stick/air'), 0)
         put('/gait/footstep', w.point_stamped(0, 'world', (W[0], foot_y, 0.07)), 0)
-        books = np.zeros(12)
+        books = np.zeros(len(T.ENERGY_FIELDS))   # the rooted support never pulls here: pull fields 0
         books[11] = books[10] = 600.0
         steps = 0
         for k in range(n_per + 1):
