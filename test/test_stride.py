@@ -1,0 +1,130 @@
+"""The walking cycle as a stride: the stride map of an alternating (period-2) walk, the mirrored
+step map of a symmetric one, and the transient criterion relative to the cycle's size."""
+
+import numpy as np
+import pytest
+
+from biped_sim.analysis.floquet import analyse_cycle, settled_from, transient_length
+
+NAMES = ('waist', 'waist_dot', 'stance_hip', 'swing_hip', 'stance_hip_dot', 'swing_hip_dot')
+SCALE = np.array([0.3, 0.4, 0.2, 0.2, 1.0, 1.0])
+MIRROR = np.array([-1.0, -1.0, 1.0, 1.0, 1.0, 1.0])      # the waist q8 flips with the support side
+X_LEFT = np.array([-0.40, -0.50, 0.30, -0.20, 0.80, -1.10])
+
+
+def _contraction(rng, radius):
+    J = rng.normal(size=(6, 6))
+    return J * (radius / max(abs(np.linalg.eigvals(J))))
+
+
+def alternating_walk(rng, *, J_left, J_right, x_left, x_right, K=60, dev0=0.2, noise=None):
+    """Exchange states of a walk whose step maps alternate: x_{k+1} = x*_{s'} + J_s (x_k - x*_s)."""
+    fp = {'left': x_left, 'right': x_right}
+    J = {'left': J_left, 'right': J_right}
+    sides = ['left' if k % 2 == 0 else 'right' for k in range(K)]
+    x = x_left + dev0 * SCALE * rng.uniform(-1, 1, size=6)
+    X = []
+    for k, s in enumerate(sides):
+        X.append(x)
+        if k + 1 < K:
+            nxt = sides[k + 1]
+            x = fp[nxt] + J[s] @ (x - fp[s])
+            if noise is not None:
+                x = x + noise(k)
+    t = np.arange(1, K + 1, dtype=np.int64) * 600_000_000
+    return t, np.array(X), sides
+
+
+def _sorted(c):
+    return np.sort_complex(np.asarray(c, complex))
+
+
+def _mult(d):
+    return _sorted([complex(*m) for m in d['multipliers']])
+
+
+def test_stride_map_of_an_alternating_walk_recovers_its_multipliers(rng):
+    J_left, J_right = _contraction(rng, 0.9), _contraction(rng, 0.8)
+    x_right = MIRROR * X_LEFT + np.array([0.0, 0.0, 0.05, -0.03, 0.1, 0.0])   # not the mirror image
+    t, X, sides = alternating_walk(rng, J_left=J_left, J_right=J_right, x_left=X_LEFT, x_right=x_right)
+    # the states over every exchange alternate: a per-exchange criterion never sees them settle
+    assert transient_length(X=X, tol=0.1) is None
+    st = analyse_cycle(t_ns=t, X=X, sides=sides, scale=SCALE, mirror=MIRROR, names=NAMES)
+    expect = {'left': _sorted(np.linalg.eigvals(J_right @ J_left)),
+              'right': _sorted(np.linalg.eigvals(J_left @ J_right))}
+    stride = st['stride']
+    for s in ('left', 'right'):
+        got = _mult(stride['by_side'][s])
+        assert np.max(np.abs(got - expect[s])) < 1e-6, s
+        fp = stride['by_side'][s]['fixed_point']
+        assert np.allclose([fp[n] for n in NAMES], {'left': X_LEFT, 'right': x_right}[s], atol=1e-6)
+    assert stride['dimension'] == 6 and stride['side_disagreement'] < 1e-6
+    assert st['max_multiplier_modulus'] == pytest.approx(max(abs(expect['left'])), abs=1e-6)
+    assert st['stable'] is True
+    k0 = st['transient_steps']
+    assert 0 < k0 < 40 and st['transient_time_s'] == pytest.approx(t[k0] * 1e-9)
+    assert st['spread'] < 0.1
+    # the right side is not the mirror image of the left: period 2 even mirrored
+    assert st['symmetric'] is False and st['mirrored']['period'] == 2 and st['mirrored']['map'] is None
+    assert st['asymmetry']['largest'] == 'stance_hip'      # 0.05 of 0.2: the largest relative
+    assert st['asymmetry']['distance'] == pytest.approx(np.linalg.norm((X_LEFT - MIRROR * x_right) / SCALE),
+                                                        rel=1e-6)
+
+
+def test_a_mirrored_symmetric_gait_is_period_one(rng):
+    D = np.diag(MIRROR)
+    J_left = _contraction(rng, 0.85)
+    J_right = D @ J_left @ D            # the right step is the mirror image of the left one
+    t, X, sides = alternating_walk(rng, J_left=J_left, J_right=J_right, x_left=X_LEFT, x_right=MIRROR * X_LEFT)
+    st = analyse_cycle(t_ns=t, X=X, sides=sides, scale=SCALE, mirror=MIRROR, names=NAMES)
+    assert st['symmetric'] is True and st['asymmetry']['distance'] < 1e-6
+    mir = st['mirrored']
+    assert mir['period'] == 1 and mir['reason'] is None
+    # the mirrored step map is D J_left; its square is the stride map J_right J_left
+    mu = _mult(mir['map'])
+    assert np.max(np.abs(mu - _sorted(np.linalg.eigvals(D @ J_left)))) < 1e-6
+    assert np.allclose(sorted(mir['stride_equivalent_moduli']),
+                       sorted(np.abs(np.linalg.eigvals(J_right @ J_left))), atol=1e-6)
+    assert np.allclose(sorted(mir['stride_equivalent_moduli']), sorted(st['stride']['moduli']), atol=1e-6)
+    fp = mir['map']['fixed_point']
+    assert np.allclose([fp[n] for n in NAMES], X_LEFT, atol=1e-6)
+    assert mir['transient_steps'] is not None
+
+
+def test_small_chaotic_scatter_settles_relative_to_the_cycle_size(rng):
+    """A short transient, then scatter of 2 % of the cycle size: settled (the record's own
+    spread, which is the scatter itself, would never call it settled)."""
+    J = _contraction(rng, 0.3)
+    noise = lambda k: 0.02 * SCALE * rng.uniform(-1, 1, size=6)   # noqa: E731
+    t, X, sides = alternating_walk(rng, J_left=J, J_right=J, x_left=X_LEFT, x_right=MIRROR * X_LEFT,
+                                   dev0=0.3, noise=noise)
+    st = settled_from(X, scale=SCALE, groups=sides, tol=0.1, names=NAMES)
+    assert st.step is not None and st.step < 10
+    left = np.array(sides) == 'left'
+    assert transient_length(X=X[left], tol=0.1) is None      # the old criterion, per side even
+    res = analyse_cycle(t_ns=t, X=X, sides=sides, scale=SCALE, mirror=MIRROR, names=NAMES)
+    assert res['transient_steps'] == st.step and res['symmetric'] is True
+
+
+def test_the_coordinate_that_does_not_settle_is_named(rng):
+    J = _contraction(rng, 0.3)
+    # the swing hip rate keeps scattering by 30 % of its cycle size, the rest by 1 %
+    amp = 0.01 * SCALE
+    amp[5] = 0.3 * SCALE[5]
+    noise = lambda k: amp * rng.uniform(-1, 1, size=6)   # noqa: E731
+    t, X, sides = alternating_walk(rng, J_left=J, J_right=J, x_left=X_LEFT, x_right=MIRROR * X_LEFT, noise=noise)
+    st = settled_from(X, scale=SCALE, groups=sides, tol=0.1, names=NAMES, units=['rad', 'rad/s'] * 3)
+    assert st.step is None and st.failing == 'swing_hip_dot' and st.excess > 0.1
+    assert 'swing_hip_dot does not settle' in st.message and 'of its cycle size 1 rad/s' in st.message
+    res = analyse_cycle(t_ns=t, X=X, sides=sides, scale=SCALE, mirror=MIRROR, names=NAMES)
+    assert res['transient_steps'] is None and res['failing_coordinate'] == 'swing_hip_dot'
+    assert 'swing_hip_dot does not settle' in res['reason'] and res['stride'] is None
+
+
+def test_too_few_exchanges_per_side():
+    X = np.zeros((7, 6))
+    res = analyse_cycle(t_ns=np.arange(7), X=X, sides=['left', 'right'] * 3 + ['left'], scale=SCALE,
+                        mirror=MIRROR, names=NAMES)
+    assert res['transient_steps'] is None and '3 right-support' in res['reason']
+    with pytest.raises(ValueError, match='positive'):
+        settled_from(X, scale=np.zeros(6))
