@@ -212,9 +212,10 @@ def test_floquet_of_a_bag_with_a_known_return_map(model, tmp_path):
     assert st['transient_steps'] is not None and 0 < st['transient_steps'] < 15
     f = st['floquet']
     assert f['dimension'] == 3
+    # the sections follow one map per exchange; the cycle is a stride (two exchanges): its square
     got = np.sort_complex([complex(*m) for m in f['multipliers']])
-    assert np.allclose(got, np.sort_complex(lam), atol=1e-8)
-    assert st['max_multiplier_modulus'] == pytest.approx(0.7, abs=1e-8) and st['stable'] is True
+    assert np.allclose(got, np.sort_complex(np.square(lam)), atol=1e-8)
+    assert st['max_multiplier_modulus'] == pytest.approx(0.49, abs=1e-8) and st['stable'] is True
     assert 0 < st['spread'] < 0.5
 
 

@@ -128,3 +128,87 @@ def test_too_few_exchanges_per_side():
     assert res['transient_steps'] is None and '3 right-support' in res['reason']
     with pytest.raises(ValueError, match='positive'):
         settled_from(X, scale=np.zeros(6))
+
+
+# ------------------------------------------------------------ the model's reflection, the report
+
+
+@pytest.mark.parametrize('axis', ['twist', 'roll'])
+def test_mirror_map_is_the_models_reflection(model, rng, axis):
+    """Forward kinematics: the mirror image of a left-support pose, x -> -x, is the right-support
+    tree at the mirrored coordinates, body by body (arms swapped)."""
+    from biped_sim.config import with_choices
+    from biped_sim.kinematics import forward_kinematics
+    from biped_sim.model import model_from_config
+    from biped_sim.tree import Root
+    from biped_sim.analysis.report import mirror_map, mirror_state, section_mirror
+
+    m = model_from_config(with_choices(model.config, q8_axis=axis))
+    perm, sign = mirror_map(m)
+    L, R = m.tree(Root('left', 'toe')), m.tree(Root('right', 'toe'))
+    Mx = np.diag([-1.0, 1.0, 1.0])
+    for _ in range(3):
+        q = rng.normal(size=18) * 0.5
+        fl = forward_kinematics(L, q=q)
+        fr = forward_kinematics(R, q=mirror_state(q, perm, sign))
+        assert np.allclose(fl.W_com @ Mx, fr.W_com[perm], atol=1e-12)
+        assert np.allclose(mirror_state(mirror_state(q, perm, sign), perm, sign), q)
+    flipped = {i for i in range(18) if sign[i] < 0}
+    assert flipped == {8, 10}          # the waist (roll or twist) and the trunk roll
+    assert list(perm[11:17]) == [14, 15, 16, 11, 12, 13]
+    assert list(section_mirror(m)) == [-1, -1, 1, 1, 1, 1]
+
+
+def _fake_replay(model, X, sides, *, dt_ns=200_000, step_ns=600_000_000):
+    """What cycle_stability reads of a Replay: the exchange states (tree coordinates, the
+    section's from X), a log and tree-coordinate log whose swings give the cycle size."""
+    from types import SimpleNamespace
+
+    from biped_control.loop import L_LEN, L_Q, L_Q8, L_QD8, L_T
+    from biped_sim.analysis.replay import LOG_COLS, QLOG_EVERY, ExchangeState
+    from biped_sim.tree import Root
+
+    ex = []
+    for k, (x, s) in enumerate(zip(X, sides)):
+        q, qd = np.zeros(18), np.zeros(18)
+        q[[8, 4, 5]] = x[[0, 2, 3]]
+        qd[[8, 4, 5]] = x[[1, 4, 5]]
+        ex.append(ExchangeState((k + 1) * step_ns, Root(s, 'toe'), q, qd))
+    n = len(X) * step_ns // dt_ns
+    tt = np.arange(n) * dt_ns
+    w = 2 * np.pi / (2 * step_ns * 1e-9)
+    log = np.zeros((n, LOG_COLS))
+    log[:, L_T] = tt
+    log[:, L_Q8] = 0.4 * np.sin(w * tt * 1e-9)
+    log[:, L_QD8] = 0.4 * w * np.cos(w * tt * 1e-9)
+    qlog = np.zeros((n // QLOG_EVERY, L_LEN))
+    qlog[:, :LOG_COLS] = log[::QLOG_EVERY][:len(qlog)]
+    qlog[:, L_Q + 4] = 0.3 * np.sin(w * qlog[:, L_T] * 1e-9)
+    qlog[:, L_Q + 5] = -0.3 * np.sin(w * qlog[:, L_T] * 1e-9)
+    return SimpleNamespace(exchanges=ex, log=log, qlog=qlog, dt_ns=dt_ns, fall=None,
+                           read=SimpleNamespace(topics={'/gait/exchange_state': 1}))
+
+
+def test_cycle_stability_reports_a_symmetric_gait_as_period_one(model, rng):
+    """Through the report: the model's mirror, the cycle size from the recorded motion."""
+    from biped_sim.analysis.report import cycle_stability
+
+    D = np.diag(MIRROR)
+    J = _contraction(rng, 0.8)
+    t, X, sides = alternating_walk(rng, J_left=J, J_right=D @ J @ D, x_left=X_LEFT, x_right=MIRROR * X_LEFT,
+                                   K=50, dev0=0.05)
+    rep = _fake_replay(model, X, sides)
+    st = cycle_stability(rep, model)
+    assert st['cycle_size']['waist'] == pytest.approx(0.4 / np.sqrt(2), rel=1e-3)
+    assert st['cycle_size']['stance_hip_dot'] == pytest.approx(0.3 * 2 * np.pi / 1.2 / np.sqrt(2), rel=1e-3)
+    assert st['mirror'] == dict(zip(NAMES, MIRROR))
+    assert st['symmetric'] is True and st['mirrored']['period'] == 1
+    assert np.allclose(sorted(st['floquet']['moduli']), sorted(np.abs(np.linalg.eigvals(D @ J @ D @ J))),
+                       atol=1e-6)
+    assert st['max_multiplier_modulus'] < 1 and st['stable'] is True and st['transient_steps'] is not None
+    # the same states without the waist's swing with the support side: asymmetric
+    X2 = X.copy()
+    X2[np.array(sides) == 'right', :2] *= -1
+    st2 = cycle_stability(_fake_replay(model, X2, sides), model)
+    assert st2['symmetric'] is False and st2['mirrored']['period'] == 2
+    assert st2['asymmetry']['largest'] in ('waist', 'waist_dot')

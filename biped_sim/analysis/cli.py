@@ -57,12 +57,21 @@ def _model(args):
 
 
 def _stability_line(stab: dict) -> str:
+    """One line on the cycle: the stride map's multipliers, the transient, spread, symmetry."""
+    sym = stab.get("symmetric")
+    sym_txt = "" if sym is None else (
+        "; symmetric gait (mirrored: period 1" + (
+            f", step-map |mu|max {stab['mirrored']['map']['max_modulus']:.3f}"
+            if (stab.get("mirrored") or {}).get("map") else "") + ")"
+        if sym else f"; asymmetric gait (fixed points {stab['asymmetry']['distance']:.3g} cycle sizes apart "
+                    f"after mirroring, most in {stab['asymmetry']['largest']})")
     if stab.get("max_multiplier_modulus") is not None:
-        return (f"cycle: transient {stab['transient_steps']} step(s), max |Floquet multiplier| "
-                f"{stab['max_multiplier_modulus']:.3f} ({'stable' if stab['stable'] else 'unstable'}), "
-                f"spread {stab['spread']:.3g}")
-    extra = f"transient {stab['transient_steps']} step(s); " if stab.get("transient_steps") is not None else ""
-    return f"cycle: {extra}no Floquet estimate: {stab.get('reason')}"
+        return (f"cycle: transient {stab['transient_steps']} step(s) ({stab['transient_time_s']:.2f} s), "
+                f"max |Floquet multiplier| {stab['max_multiplier_modulus']:.3f} over a stride "
+                f"({'stable' if stab['stable'] else 'unstable'}), spread {stab['spread']:.3g}{sym_txt}")
+    extra = (f"transient {stab['transient_steps']} step(s) ({stab['transient_time_s']:.2f} s); "
+             if stab.get("transient_steps") is not None else "")
+    return f"cycle: {extra}no Floquet estimate: {stab.get('reason')}{sym_txt}"
 
 
 def _summary_line(s: dict) -> str:
@@ -227,8 +236,8 @@ def cmd_compare(args) -> int:
     rows = []
     for lab, r in zip(labels, runs):
         st = r["stability"] or {}
-        rows.append(dict(r["summary"], run=lab, transient_steps=st.get("transient_steps"),
-                         max_multiplier_modulus=st.get("max_multiplier_modulus"), spread=st.get("spread")))
+        rows.append(dict(r["summary"], run=lab, **{k: st.get(k) for k in (
+            "transient_steps", "transient_time_s", "max_multiplier_modulus", "spread", "symmetric")}))
     files = write_table(out, rows)
     with_series = [(lab, r) for lab, r in zip(labels, runs) if r["series"] is not None and len(r["series"])]
     if not args.no_plots and with_series:

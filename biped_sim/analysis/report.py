@@ -28,22 +28,32 @@ Cycle stability
 ---------------
 The Poincare section is the state at each support exchange, before re-rooting
 (/gait/exchange_state), in the tree coordinates of the old support tree -- support-leg
-relative, so every step (left or right) is the same section: ``SECTION`` = the waist q8 and
-its rate, the stance and swing hip angles (q4, q5) and their rates.  With the section states
-x_1..x_K (K = steps):
+relative: ``SECTION`` = the waist q8 and its rate, the stance and swing hip angles (q4, q5)
+and their rates.  The waist swings with the supporting side, so the states alternate
+between a left- and a right-support cluster: the walking cycle is a **stride** (two steps).
+:func:`~biped_sim.analysis.floquet.analyse_cycle` gives, from the section states
+x_1..x_K (K = steps) and their old support sides:
 
-* transient: :func:`~biped_sim.analysis.floquet.transient_length` with ``TRANSIENT_TOL`` --
-  the cycle is entered at the first step after which every section coordinate stays within
-  10 % of its spread over the whole record (the standard deviation of that coordinate) of
-  the mean of the remaining states; the transient lasts that many steps;
-* Floquet multipliers: the affine least-squares return map x_{k+1} = A x_k + b
-  (:func:`~biped_sim.analysis.floquet.fit_return_map`) over the steps from the start of the
-  linear regime (the same criterion with ``LINEAR_TOL`` = 50 %) on, in coordinates scaled by
-  their spread and reduced to the directions the record excites (singular values above
-  ``RANK_TOL`` of the largest); the multipliers are A's eigenvalues, ``max_modulus < 1`` a
-  (locally) stable cycle;
-* spread: :func:`~biped_sim.analysis.floquet.cycle_spread` of the stable-phase section states
-  (scaled units) and the RMS spread of each coordinate in its own unit.
+* transient: the cycle is entered at the first step after which every section coordinate
+  stays within ``TRANSIENT_TOL`` (10 %) of its **cycle size** of its side's settled value
+  (the mean of that side's remaining states).  The cycle size of a coordinate
+  (:func:`cycle_size`) is its RMS swing about its mean over the recorded motion (q8, q8_dot
+  from every period, q4, q5 from the tree-coordinate log, their rates from its differences
+  within a support phase), so small chaotic scatter of the exchange states passes while a
+  drift or a large scatter fails, and the reason names the coordinate that fails;
+* the stride map's Floquet multipliers: the affine least-squares map x_{k+2} = A x_k + b
+  of each supporting side (every second exchange) from the start of the linear regime (the
+  same criterion with ``LINEAR_TOL`` = 50 %) on, in coordinates scaled by the cycle size and
+  reduced to the directions the record excites (singular values above ``RANK_TOL`` of the
+  largest); the headline (``floquet``, ``max_multiplier_modulus``) is the side with the
+  larger modulus, ``max_multiplier_modulus < 1`` a (locally) stable cycle;
+* symmetry: the states of right-support exchanges mirrored into the left-support frame
+  (:func:`mirror_map`: the model's left/right reflection, q8 and q10 sign-flipped, the arms
+  swapped); the distance between the two sides' fixed points decides whether the gait is
+  symmetric, and a symmetric gait is a period-1 orbit of the mirrored step map (every
+  exchange), whose multipliers squared are the second estimate of the stride's;
+* spread: the RMS distance of the settled section states from their side's mean (in units
+  of the cycle size) and per coordinate in its own unit.
 
 Too few steps (a robot that falls early) give ``None`` with the reason, never a number.
 """
@@ -59,16 +69,17 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from biped_control.loop import L_PABS, L_PELVY, L_PPOS, L_Q8, L_QD8, L_T, LOG_NAMES
+from biped_control.loop import L_PABS, L_PELVY, L_PIVTOE, L_PPOS, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
 from biped_control.summary import SUMMARY_FIELDS, step_table
 from biped_control.walk import settle_time
 
-from .floquet import cycle_spread, fit_return_map, transient_length
-from .replay import LOG_COLS, Replay
+from .floquet import analyse_cycle
+from .replay import LOG_COLS, QLOG_EVERY, Replay
 
 #: section coordinates: (name, tree index, rate?)
 SECTION = (('waist', 8, False), ('waist_dot', 8, True), ('stance_hip', 4, False), ('swing_hip', 5, False),
            ('stance_hip_dot', 4, True), ('swing_hip_dot', 5, True))
+SECTION_UNITS = ('rad', 'rad/s', 'rad', 'rad', 'rad/s', 'rad/s')
 TRANSIENT_TOL = 0.1
 LINEAR_TOL = 0.5
 MIN_TAIL = 4
@@ -214,109 +225,149 @@ def run_notes(rep: Replay) -> List[str]:
 
 
 def section_states(rep: Replay):
-    """(exchange times [ns] (K,), section states X (K, len(SECTION)))."""
+    """(exchange times [ns] (K,), section states X (K, len(SECTION)), old support sides (K,))."""
     t = np.array([x.t_ns for x in rep.exchanges], dtype=np.int64)
     X = np.array([[(x.qd if rate else x.q)[i] for _n, i, rate in SECTION] for x in rep.exchanges],
                  dtype=float).reshape(len(rep.exchanges), len(SECTION))
-    return t, X
+    return t, X, [x.root.side for x in rep.exchanges]
 
 
-def _reduce(X: np.ndarray):
-    """Scaled (by the coordinates' spread) and reduced (to the excited directions) section:
-    (Z, r, back) with ``X ~= back(Z)``."""
-    mu = X.mean(axis=0)
-    sd = X.std(axis=0)
-    sd[sd == 0] = 1.0
-    Zs = (X - mu) / sd
-    U, s, Vt = np.linalg.svd(Zs, full_matrices=False)
-    if not len(s) or s[0] == 0:
-        return Zs[:, :0], 0, None
-    r = int(np.sum(s > RANK_TOL * s[0]))
-    P = Vt[:r]
-    return Zs @ P.T, r, (lambda z: mu + sd * (np.atleast_2d(z) @ P))
+def mirror_map(model):
+    """The model's left/right reflection (x -> -x, the sagittal plane) as a map of tree
+    coordinates: ``(perm, sign)`` such that the state q of the tree rooted at one foot and
+    ``q'`` with ``q'[perm] = sign * q`` of the tree rooted at the other foot are mirror images
+    (rates alike).  ``perm`` pairs the bodies with left and right swapped (the arms 11-13 and
+    14-16); ``sign`` is -1 for a rotation whose axis the reflection keeps (about y or z: the
+    waist q8 as a roll or a twist, the trunk roll q10) and +1 for one about x (pitch) and for
+    the slip y1.  Derived from the two trees, and refused (``ValueError``) for a body that is
+    not mirror symmetric."""
+    from biped_sim.tree import PRISMATIC, Root
+
+    L, R = model.tree(Root('left', 'toe')), model.tree(Root('right', 'toe'))
+    Mx = np.diag([-1.0, 1.0, 1.0])
+    swap = {'left': 'right', 'right': 'left'}
+
+    def swapped(name):
+        for a, b in swap.items():
+            if name.startswith(a + '_'):
+                return b + name[len(a):]
+        return name
+
+    perm = np.array([R.body_names.index(swapped(b)) for b in L.body_names])
+    sign = np.ones(L.n)
+    for i, j in enumerate(perm):
+        c = float(Mx @ L.axis[i] @ R.axis[j])
+        same = (np.allclose(Mx @ L.p_hat[i], R.p_hat[j], atol=1e-12) and np.allclose(Mx @ L.com[i], R.com[j], atol=1e-12)
+                and abs(L.mass[i] - R.mass[j]) <= 1e-12 and abs(abs(c) - 1.0) <= 1e-12)
+        if not same:
+            raise ValueError(f'the model is not mirror symmetric at {L.body_names[i]!r} / {R.body_names[j]!r}')
+        sign[i] = c if L.jtype[i] == PRISMATIC else -c    # an angle is a pseudovector's component
+    return perm, sign
 
 
-def _fixed_point(Z: np.ndarray, A: np.ndarray) -> Optional[np.ndarray]:
-    """Fixed point z* = A z* + b of the affine return map fitted to Z (b recomputed as the
-    mean offset, which is what the least squares with an intercept gives)."""
-    zbar = Z.mean(axis=0)
-    Y0, Y1 = Z[:-1] - zbar, Z[1:] - zbar
-    b = (Y1 - Y0 @ A.T).mean(axis=0)
-    try:
-        return zbar + np.linalg.solve(np.eye(len(A)) - A, b)
-    except np.linalg.LinAlgError:
-        return None
+def mirror_state(q: np.ndarray, perm: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """The mirror image of tree coordinates ``q`` (:func:`mirror_map`) in the other foot's tree."""
+    out = np.empty_like(np.asarray(q, dtype=float))
+    out[..., perm] = sign * np.asarray(q, dtype=float)
+    return out
 
 
-def cycle_stability(rep: Replay) -> dict:
-    """Transient, Floquet multipliers and spread of the walking cycle (module doc)."""
-    t, X = section_states(rep)
+def section_mirror(model) -> np.ndarray:
+    """The sign of each ``SECTION`` coordinate under the reflection (its tree index must map
+    to itself, as q4, q5 and q8 do)."""
+    perm, sign = mirror_map(model)
+    for n, i, _r in SECTION:
+        if perm[i] != i:
+            raise ValueError(f'section coordinate {n} (q{i}) is not its own mirror image')
+    return np.array([sign[i] for _n, i, _r in SECTION])
+
+
+def cycle_size(rep: Replay, X: np.ndarray):
+    """Each section coordinate's cycle size: its RMS swing about its mean over the recorded
+    motion (q8 and q8_dot from every period of the log; q4, q5 from the tree-coordinate log,
+    their rates from the differences of its consecutive rows within one support tree).
+    Where the record gives no swing, the section states' own spread (else 1).  Returns
+    (scale, {coordinate: where it came from})."""
+    scale = np.zeros(len(SECTION))
+    src = {}
+    log, qlog = rep.log, rep.qlog
+    for j, (n, i, rate) in enumerate(SECTION):
+        v = None
+        if i == 8 and len(log) > 2:
+            v = log[:, L_QD8 if rate else L_Q8]
+            where = 'log (every period)'
+        elif len(qlog) > 2:
+            q = qlog[:, L_Q + i]
+            if not rate:
+                v, where = q, 'tree-coordinate log'
+            else:
+                dt = np.diff(qlog[:, L_T]) * 1e-9
+                same = ((np.diff(qlog[:, L_SIDE]) == 0) & (np.diff(qlog[:, L_PIVTOE]) == 0)
+                        & (np.abs(dt - QLOG_EVERY * rep.dt_ns * 1e-9) < 0.5 * rep.dt_ns * 1e-9))
+                if np.sum(same) > 2:
+                    v, where = (np.diff(q) / np.where(dt > 0, dt, 1.0))[same], 'differences of the tree-coordinate log'
+        sd = float(np.std(v)) if v is not None else 0.0
+        if not (sd > 0 and math.isfinite(sd)):
+            sd = float(np.std(X[:, j])) if len(X) else 0.0
+            where = "the section states' own spread (the record gives no swing)"
+            if not sd > 0:
+                sd, where = 1.0, 'no swing recorded: 1'
+        scale[j] = sd
+        src[n] = where
+    return scale, src
+
+
+def cycle_stability(rep: Replay, model=None) -> dict:
+    """Transient, stride-map Floquet multipliers, mirrored step map, symmetry and spread of the
+    walking cycle (module doc).  ``model``: whose left/right reflection mirrors the states
+    (default: the installed model; it depends only on the joint axes)."""
+    if model is None:
+        from biped_sim.model import load
+        model = load()
+    t, X, sides = section_states(rep)
     K = len(X)
+    names = [n for n, _i, _r in SECTION]
     out: Dict[str, object] = {
-        "section": [n for n, _i, _r in SECTION],
+        "section": names,
         "section_definition": "state at each support exchange before re-rooting (/gait/exchange_state), tree "
                               "coordinates of the old support tree: waist q8, q8_dot, stance hip q4, swing hip "
                               "q5, q4_dot, q5_dot",
         "n_sections": K,
         "transient_criterion": f"first step after which every section coordinate stays within {TRANSIENT_TOL:g} "
-                               f"of its record-wide standard deviation of the mean of the remaining states "
-                               f"(at least {MIN_TAIL} states)",
-        "transient_steps": None, "transient_time_s": None,
+                               "of its cycle size (RMS swing over the recorded motion) of its supporting side's "
+                               f"settled value (the mean of that side's remaining states; at least {MIN_TAIL} per "
+                               "side)",
+        "transient_steps": None, "transient_time_s": None, "failing_coordinate": None,
         "floquet": None, "max_multiplier_modulus": None, "stable": None,
         "spread": None, "spread_per_coordinate": None, "fixed_point": None,
-        "reason": None,
+        "symmetric": None, "asymmetry": None, "stride": None, "mirrored": None, "cycle_size": None,
+        "mirror": None, "reason": None,
     }
     if K == 0 and '/gait/exchange_state' not in rep.read.topics:
         out["reason"] = "the bag does not record /gait/exchange_state (the state at the support exchanges)"
         return out
     fell = rep.fall
     why_fell = f" (fell at t = {fell.t_ns * 1e-9:.3f} s)" if fell is not None else ""
-    if K < MIN_TAIL + 1:
-        out["reason"] = (f"only {K} support exchange(s){why_fell}: the transient criterion needs at least "
-                         f"{MIN_TAIL + 1} section states")
+    if K < 2 * MIN_TAIL:
+        out["reason"] = (f"only {K} support exchange(s){why_fell}: the stride criterion needs at least "
+                         f"{MIN_TAIL} section states of each supporting side")
         return out
-    k0 = transient_length(X=X, tol=TRANSIENT_TOL, min_tail=MIN_TAIL)
-    if k0 is None:
-        out["reason"] = f"the section states never settle into a cycle over {K} steps{why_fell}"
-        return out
-    out["transient_steps"] = int(k0)
-    out["transient_time_s"] = float(t[k0] * 1e-9)
-    tail = X[k0:]
-    sd_all = X.std(axis=0)
-    sd_all[sd_all == 0] = 1.0
-    out["spread"] = cycle_spread(X=tail / sd_all)
-    out["spread_per_coordinate"] = {n: float(np.sqrt(np.mean((tail[:, j] - tail[:, j].mean()) ** 2)))
-                                    for j, (n, _i, _r) in enumerate(SECTION)}
-    k_lin = transient_length(X=X, tol=LINEAR_TOL, min_tail=MIN_TAIL)
-    k_lin = k0 if k_lin is None else min(k_lin, k0)
-    Z, r, back = _reduce(X[k_lin:])
-    if r == 0:
-        out["reason"] = "the section states are constant: nothing excites the return map, no multiplier can be fitted"
-        return out
-    need = r + 3
-    if len(Z) < need:
-        out["reason"] = (f"{len(Z)} section states from the linear regime on (step {k_lin}); a {r}-dimensional "
-                         f"return map needs at least {need}")
-        return out
-    est = fit_return_map(X=Z)
-    mult = sorted(est.multipliers, key=lambda c: -abs(c))
-    out["floquet"] = {
-        "multipliers": [[float(c.real), float(c.imag)] for c in mult],
-        "moduli": [float(abs(c)) for c in mult],
-        "max_modulus": est.max_modulus,
-        "residual": est.residual,
-        "n_pairs": est.n_pairs,
-        "dimension": r,
-        "fit_from_step": int(k_lin),
-        "fit": "affine least squares x_{k+1} = A x_k + b on the section scaled by its spread and reduced to the "
-               f"excited directions (singular values > {RANK_TOL:g} of the largest), from the first step within "
-               f"{LINEAR_TOL:g} of the spread (linear regime) on",
-    }
-    zs = _fixed_point(Z, est.A)
-    if zs is not None and np.all(np.isfinite(zs)):
-        out["fixed_point"] = {n: float(v) for (n, _i, _r), v in zip(SECTION, back(zs)[0])}
-    out["max_multiplier_modulus"] = est.max_modulus
-    out["stable"] = bool(est.max_modulus < 1.0)
+    scale, src = cycle_size(rep, X)
+    out["cycle_size"] = {n: float(v) for n, v in zip(names, scale)}
+    out["cycle_size_from"] = src
+    mirror = section_mirror(model)
+    out["mirror"] = {n: float(v) for n, v in zip(names, mirror)}
+    res = analyse_cycle(t_ns=t, X=X, sides=sides, scale=scale, mirror=mirror, names=names,
+                        units=SECTION_UNITS, tol=TRANSIENT_TOL, linear_tol=LINEAR_TOL, min_tail=MIN_TAIL,
+                        rank_tol=RANK_TOL)
+    out.update(res)
+    if res["reason"] is not None:
+        out["reason"] = res["reason"] + why_fell
+    stride = res["stride"]
+    if stride is not None:
+        out["floquet"] = {k: stride[k] for k in ("multipliers", "moduli", "max_modulus", "residual", "n_pairs",
+                                                   "dimension", "fit_from_step", "side", "fit")}
+        out["fixed_point"] = stride["fixed_point"]
     return out
 
 
@@ -362,7 +413,7 @@ def write_report(out, rep: Replay, *, plots_on: bool = True, model=None) -> dict
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = summary_of(rep)
-    stab = cycle_stability(rep)
+    stab = cycle_stability(rep, model)
     rows = step_rows(rep)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "stability.json").write_text(json.dumps(stab, indent=2) + "\n")
@@ -395,31 +446,52 @@ def _plt():
 
 
 def cycle_plot(rep: Replay, stab: dict, path):
-    """The Poincare section: distance of each section state from the cycle's fixed point per
-    step (log scale, with the decay |lambda|max^k of the fitted map), and q8 against q8_dot at
-    the exchanges."""
+    """The Poincare section of the stride: the distance of each section state from its
+    supporting side's fixed point per step (units of the cycle size, log scale, with the
+    decay |lambda|max^(k/2) of the fitted stride map), and q8 against q8_dot at the
+    exchanges, left- and right-support ones marked apart, with the two fixed points and the
+    right side's mirror image."""
     plt = _plt()
-    t, X = section_states(rep)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
+    t, X, sides = section_states(rep)
+    sides = np.asarray(sides)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.5, 3.8))
     k0 = stab.get("transient_steps")
+    names = [n for n, _i, _r in SECTION]
+    marker = {"left": "o", "right": "^"}
     if len(X):
-        sc = a2.scatter(X[:, 0], X[:, 1], c=np.arange(1, len(X) + 1), s=12, cmap="viridis")
+        for s in ("left", "right"):
+            m = sides == s
+            if m.any():
+                sc = a2.scatter(X[m, 0], X[m, 1], c=np.arange(1, len(X) + 1)[m], s=14, cmap="viridis",
+                                marker=marker[s], vmin=1, vmax=len(X), label=f"{s} support")
         fig.colorbar(sc, ax=a2, label="step")
-    if len(X) >= 2 and k0 is not None:
-        sd = X.std(axis=0)
-        sd[sd == 0] = 1.0
-        fp = stab.get("fixed_point")
-        ref = np.array([fp[n] for n, _i, _r in SECTION]) if fp is not None else X[k0:].mean(axis=0)
-        dist = np.sqrt(np.sum(((X - ref) / sd) ** 2, axis=1))
+    asym = stab.get("asymmetry") or {}
+    fps = asym.get("fixed_points")
+    if fps:
+        for s in ("left", "right"):
+            a2.plot(fps[s]["waist"], fps[s]["waist_dot"], "x", color="C3", ms=9, mew=2)
+        mir = stab.get("mirror") or {n: 1.0 for n in names}
+        a2.plot(mir["waist"] * fps["right"]["waist"], mir["waist_dot"] * fps["right"]["waist_dot"], "+",
+                color="C1", ms=10, mew=1.5, label="right fixed point mirrored")
+    if len(X):
+        a2.legend(fontsize=7)
+    scale = stab.get("cycle_size")
+    if len(X) >= 2 and k0 is not None and scale is not None:
+        sd = np.array([scale[n] for n in names])
+        ref = {s: (np.array([fps[s][n] for n in names]) if fps else X[k0:][sides[k0:] == s].mean(axis=0))
+               for s in ("left", "right")}
+        dist = np.array([np.sqrt(np.sum(((x - ref[s]) / sd) ** 2)) for x, s in zip(X, sides)])
         k = np.arange(1, len(X) + 1)
-        a1.semilogy(k, np.maximum(dist, 1e-16), "o-", ms=3, lw=0.8,
-                    label="|x_k - x*| (scaled; x* = " + ("fitted fixed point)" if fp is not None else "tail mean)"))
+        for s in ("left", "right"):
+            m = sides == s
+            a1.semilogy(k[m], np.maximum(dist[m], 1e-16), marker[s] + "-", ms=3, lw=0.8,
+                        label=f"{s} support: |x_k - x*_{s[0].upper()}|")
         lm = stab.get("max_multiplier_modulus")
         if lm is not None and lm > 0:
             fs = stab["floquet"]["fit_from_step"]
             kk = np.arange(fs + 1, len(X) + 1)
-            a1.semilogy(kk, dist[fs] * lm ** (kk - kk[0]), "--", lw=0.8, color="C3",
-                        label=f"|lambda|max^k = {lm:.3f}^k")
+            a1.semilogy(kk, max(dist[fs], 1e-16) * lm ** ((kk - kk[0]) / 2), "--", lw=0.8, color="C3",
+                        label=f"stride |lambda|max^(k/2), |lambda|max = {lm:.3f}")
         a1.axvline(k0 + 1, color="0.5", lw=0.8, ls=":", label=f"cycle from step {k0 + 1}")
         a1.legend(fontsize=7)
     else:
@@ -429,11 +501,13 @@ def cycle_plot(rep: Replay, stab: dict, path):
         a1.set_xticks([])
         a1.set_yticks([])
     a1.set_xlabel("step")
-    a1.set_ylabel("distance from the cycle")
-    a1.set_title("return to the cycle", fontsize=9)
+    a1.set_ylabel("distance from the side's fixed point [cycle sizes]")
+    a1.set_title("return to the cycle (stride map)", fontsize=9)
     a2.set_xlabel("q8 at exchange [rad]")
     a2.set_ylabel("q8_dot at exchange [rad/s]")
-    a2.set_title("Poincare section", fontsize=9)
+    sym = stab.get("symmetric")
+    a2.set_title("Poincare section" + ("" if sym is None else (" (symmetric gait)" if sym else
+                                                                " (asymmetric gait)")), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -463,8 +537,9 @@ def phase_overlay(series: Sequence[np.ndarray], labels: Sequence[str], path, *, 
 
 # ---------------------------------------------------------------------------- compare
 
-STABILITY_COLUMNS = (("transient_steps", "transient [steps]"), ("max_multiplier_modulus", "largest Floquet multiplier modulus"),
-                     ("spread", "cycle spread"))
+STABILITY_COLUMNS = (("transient_steps", "transient [steps]"), ("transient_time_s", "transient [s]"),
+                     ("max_multiplier_modulus", "largest Floquet multiplier modulus (stride)"),
+                     ("spread", "cycle spread"), ("symmetric", "symmetric"))
 
 
 def table_columns():
@@ -478,6 +553,7 @@ def write_table(out: Path, rows: List[dict]) -> List[str]:
     return write_columns(out, rows, table_columns())
 
 
-__all__ = ["summary_of", "cycle_stability", "section_states", "write_report", "write_table", "step_rows",
+__all__ = ["summary_of", "cycle_stability", "section_states", "mirror_map", "mirror_state", "section_mirror",
+           "cycle_size", "write_report", "write_table", "step_rows",
            "cycle_plot", "phase_overlay", "series_of", "split_time", "run_notes", "SECTION", "WALL_FIELDS",
            "CONFIG_FIELDS"]
