@@ -51,9 +51,11 @@ def _run_name(path: Path) -> str:
     return name
 
 
-def _model(args):
-    from biped_sim.model import load
-    return load(getattr(args, "config", None))
+def _model_choice(bag: Path, args):
+    """The model for the bag's kinematics: --config, else the bag's own, else the installed
+    one (:func:`~biped_sim.analysis.bag_model.model_for_bag`)."""
+    from .bag_model import model_for_bag
+    return model_for_bag(bag, getattr(args, "config", None))
 
 
 def _stability_line(stab: dict) -> str:
@@ -114,19 +116,23 @@ def cmd_analyze(args) -> int:
     out = _writable_dir(out_path)
     if out is None:
         return _fail(f"--out {out_path!r} cannot be written")
-    model = _model(args)
     t0 = time.perf_counter()
     try:
+        choice = _model_choice(bag, args)
+        model = choice.model
         rep = replay(bag, model, progress=None if args.quiet else progress_printer())
     except BagError as exc:
         return _fail(str(exc), EXIT_BAD_INPUT)
+    if choice.note:
+        rep.notes.insert(0, choice.note)
     t_read = time.perf_counter() - t0
-    res = write_report(out, rep, plots_on=not args.no_plots, model=model)
+    res = write_report(out, rep, plots_on=not args.no_plots, model=model, model_choice=choice)
     wall = time.perf_counter() - t0
     print(_summary_line(res["summary"]))
     print(_stability_line(res["stability"]))
     for note in rep.notes:
         print(f"biped: note: {note}", file=sys.stderr)
+    print(f"model for the kinematics: {choice.source}", file=sys.stderr)
     print(f"read {len(rep.log)} periods ({rep.t_end_ns * 1e-9:.2f} s simulated, "
           f"{rep.read.file_bytes / 1e6:.1f} MB) in {t_read:.2f} s; wrote {', '.join(res['files'])} in {out} "
           f"({wall:.2f} s in all)", file=sys.stderr)
@@ -155,16 +161,21 @@ def _is_bag(p: Path) -> bool:
     return (p / "metadata.yaml").exists() or any(p.glob("*.mcap"))
 
 
-def _from_bag(p: Path, model, quiet: bool):
+def _from_bag(p: Path, config, quiet: bool, notes: list):
+    from .bag_model import model_for_bag
     from .replay import progress_printer, replay
     from .report import cycle_stability, series_of, summary_of
 
-    rep = replay(p, model, progress=None if quiet else progress_printer())
-    return summary_of(rep), cycle_stability(rep), series_of(rep.log, rep.dt_ns), rep
+    choice = model_for_bag(p, config)
+    if choice.note:
+        notes.append(f"{p}: {choice.note}")
+    rep = replay(p, choice.model, progress=None if quiet else progress_printer())
+    return summary_of(rep), cycle_stability(rep, choice.model), series_of(rep.log, rep.dt_ns), rep
 
 
-def load_run(p: Path, model, *, quiet: bool = True) -> dict:
-    """One compared run: {'summary', 'stability', 'series' (or None), 'split', 'notes'}."""
+def load_run(p: Path, config=None, *, quiet: bool = True) -> dict:
+    """One compared run: {'summary', 'stability', 'series' (or None), 'split', 'notes'}.
+    A bag is analysed with the model file it carries, or ``config`` where given."""
     from .replay import BagError
     from .report import split_time
 
@@ -182,7 +193,7 @@ def load_run(p: Path, model, *, quiet: bool = True) -> dict:
             with np.load(p / "series.npz") as z:
                 series = z["log"]
         if (series is None or stab is None) and (p / "bag").exists() and _is_bag(p / "bag"):
-            _s, stab2, series2, _rep = _from_bag(p / "bag", model, quiet)
+            _s, stab2, series2, _rep = _from_bag(p / "bag", config, quiet, notes)
             stab = stab if stab is not None else stab2
             series = series if series is not None else series2
         if series is None:
@@ -191,7 +202,7 @@ def load_run(p: Path, model, *, quiet: bool = True) -> dict:
         return {"summary": summary, "stability": stab, "series": series,
                 "split": split_time(stab, summary), "notes": notes}
     if _is_bag(p):
-        summary, stab, series, rep = _from_bag(p, model, quiet)
+        summary, stab, series, rep = _from_bag(p, config, quiet, notes)
         if rep.read.truncated:
             notes.append(f"{p}: truncated bag, read up to t = {rep.t_end_ns * 1e-9:.3f} s")
         return {"summary": summary, "stability": stab, "series": series,
@@ -226,11 +237,10 @@ def cmd_compare(args) -> int:
     out = _writable_dir(args.out)
     if out is None:
         return _fail(f"--out {args.out!r} cannot be written")
-    model = _model(args)
     runs = []
     for p, lab in zip(paths, labels):
         try:
-            runs.append(load_run(p, model, quiet=args.quiet))
+            runs.append(load_run(p, getattr(args, "config", None), quiet=args.quiet))
         except BagError as exc:
             return _fail(str(exc), EXIT_BAD_INPUT)
     rows = []

@@ -585,6 +585,16 @@ class _Stream:
         return out
 
 
+def kinematics_model(path, model=None):
+    """The model for the kinematics of the bag at ``path``: ``model`` when the caller gives
+    one, else the model file the bag carries, else the installed one
+    (:func:`biped_sim.analysis.bag_model.model_for_bag`, whose note says which)."""
+    if model is not None:
+        return model
+    from .bag_model import model_for_bag
+    return model_for_bag(path).model
+
+
 class BagReader:
     """One pass over a bag (see the module doc); :meth:`run` returns the :class:`Replay`."""
 
@@ -593,10 +603,7 @@ class BagReader:
 
         self.path = Path(path)
         self.files, self.meta = resolve_bag(self.path)
-        if model is None:
-            from biped_sim.model import load
-            model = load()
-        self.model = model
+        self.model = model = kinematics_model(self.path, model)
         self.maps = TreeMaps(model)
         self.progress = progress
         self.ts = typestore()

@@ -404,10 +404,11 @@ def series_of(log: np.ndarray, dt_ns: int, *, rate_hz: float = 1000.0) -> np.nda
     return log[::step].copy()
 
 
-def write_report(out, rep: Replay, *, plots_on: bool = True, model=None) -> dict:
+def write_report(out, rep: Replay, *, plots_on: bool = True, model=None, model_choice=None) -> dict:
     """summary.json, stability.json, analysis.json, gait_timeline.txt, steps.csv, events.csv,
-    series.npz and (with ``plots_on``) the plots under ``out``.  Returns {'files', 'summary',
-    'stability'}."""
+    series.npz and (with ``plots_on``) the plots under ``out``.  ``model_choice``: where the
+    model for the kinematics came from (:class:`~biped_sim.analysis.bag_model.ModelChoice`),
+    for analysis.json.  Returns {'files', 'summary', 'stability'}."""
     from biped_control import plots
 
     out = Path(out)
@@ -417,7 +418,10 @@ def write_report(out, rep: Replay, *, plots_on: bool = True, model=None) -> dict
     rows = step_rows(rep)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "stability.json").write_text(json.dumps(stab, indent=2) + "\n")
-    (out / "analysis.json").write_text(json.dumps(analysis_info(rep), indent=2, default=str) + "\n")
+    info = analysis_info(rep)
+    if model_choice is not None:
+        info["model"] = model_choice.as_dict()
+    (out / "analysis.json").write_text(json.dumps(info, indent=2, default=str) + "\n")
     from biped_control.walk import write_run_tables
     write_run_tables(out, rep.log, rows, rep.events)
     np.savez_compressed(out / "series.npz", log=series_of(rep.log, rep.dt_ns), columns=np.array(LOG_NAMES[:LOG_COLS]),

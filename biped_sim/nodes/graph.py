@@ -42,6 +42,7 @@ from biped_control.loop import LoopResult
 from biped_control.params import ControlParams, control_params
 from biped_control.summary import summarize
 from biped_sim.model import Model, model_from_config
+from biped_sim.model_text import MODEL_KEY, model_yaml
 from biped_sim.ros import RosRuntimeError
 from biped_sim.ros.runtime import EmbeddedContext, NodeBase
 from biped_sim.urdf import urdf_string
@@ -276,7 +277,8 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
                 context=ctx, parameter_overrides={'bag_path': str(bag_path)},
                 custom_data={'vla_biped.case': str(case),
                              'vla_biped.duration_s': repr(duration_s),
-                             'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d)})
+                             'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d),
+                             MODEL_KEY: model_yaml(model.config)})
         node_names = ctx.node_names()
         topic_list = ctx.topic_list()
         dt = plant.dt_ns

@@ -56,6 +56,7 @@ from io import RawIOBase
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Mapping, NamedTuple, Optional, Tuple, Union
 
+from biped_sim.model_text import MODEL_KEY, MODEL_RECORD_KEY
 from biped_sim.ros import RecorderError
 from biped_sim.ros import messages as _messages
 from biped_sim.ros.mcap_fast import McapWriter
@@ -204,7 +205,11 @@ class BagRecorder:
             writer.STORAGE_PLUGINS = {StoragePlugin.MCAP: functools.partial(
                 _McapStorage, chunk_size=chunk_size, chunk_compression=compression)}
             writer.set_custom_data('vla_biped.log_time', 'simulated_ns')
-            for key, value in (custom_data or {}).items():
+            custom = dict(custom_data or {})
+            # the run's model file (vla_biped.model) is an MCAP metadata record written before
+            # the first chunk, so that a killed recorder's bag keeps it, not a metadata.yaml string
+            model_text = custom.pop(MODEL_KEY, None)
+            for key, value in custom.items():
                 writer.set_custom_data(str(key), str(value))
             writer.open()
         except (WriterError, OSError) as exc:
@@ -212,6 +217,8 @@ class BagRecorder:
         self._writer = writer
         self._storage = writer.storage
         self._mcap = self._storage._mcap
+        if model_text is not None:
+            self._mcap.add_metadata(MODEL_KEY, {MODEL_RECORD_KEY: str(model_text)})
         self._connections = {}
         #: topic -> the storage's [MCAP channel id, messages written] of its connection
         self._slots: Dict[str, List[int]] = {}
