@@ -159,7 +159,7 @@ def test_mirror_map_is_the_models_reflection(model, rng, axis):
     assert list(section_mirror(m)) == [-1, -1, 1, 1, 1, 1]
 
 
-def _fake_replay(model, X, sides, *, dt_ns=200_000, step_ns=600_000_000):
+def _fake_replay(X, sides, *, dt_ns=200_000, step_ns=600_000_000):
     """What cycle_stability reads of a Replay: the exchange states (tree coordinates, the
     section's from X), a log and tree-coordinate log whose swings give the cycle size."""
     from types import SimpleNamespace
@@ -197,7 +197,7 @@ def test_cycle_stability_reports_a_symmetric_gait_as_period_one(model, rng):
     J = _contraction(rng, 0.8)
     t, X, sides = alternating_walk(rng, J_left=J, J_right=D @ J @ D, x_left=X_LEFT, x_right=MIRROR * X_LEFT,
                                    K=50, dev0=0.05)
-    rep = _fake_replay(model, X, sides)
+    rep = _fake_replay(X, sides)
     st = cycle_stability(rep, model)
     assert st['cycle_size']['waist'] == pytest.approx(0.4 / np.sqrt(2), rel=1e-3)
     assert st['cycle_size']['stance_hip_dot'] == pytest.approx(0.3 * 2 * np.pi / 1.2 / np.sqrt(2), rel=1e-3)
@@ -209,6 +209,6 @@ def test_cycle_stability_reports_a_symmetric_gait_as_period_one(model, rng):
     # the same states without the waist's swing with the support side: asymmetric
     X2 = X.copy()
     X2[np.array(sides) == 'right', :2] *= -1
-    st2 = cycle_stability(_fake_replay(model, X2, sides), model)
+    st2 = cycle_stability(_fake_replay(X2, sides), model)
     assert st2['symmetric'] is False and st2['mirrored']['period'] == 2
     assert st2['asymmetry']['largest'] in ('waist', 'waist_dot')

@@ -289,7 +289,7 @@ def _register_bench():
             t0 = time.perf_counter()
             rep = replay(bag, model)
             summary_of(rep)
-            cycle_stability(rep)
+            cycle_stability(rep, model)
             wall = time.perf_counter() - t0
         return {"analysis_bag_s": dur, "analysis_bag_mb": round(size / 1e6, 1),
                 "analysis_periods": int(len(rep.log)), "analysis_wall_s": round(wall, 3),

@@ -318,7 +318,8 @@ def analyse_cycle(*, t_ns: np.ndarray, X: np.ndarray, sides: Sequence[str], scal
     # the two sides' fixed points (of the stride maps; else their settled means) and their
     # distance after mirroring
     settled = {s: tail[tail_sides == s].mean(axis=0) for s in SIDES}
-    fitted = all(m is not None and m.fixed_point is not None for m in maps.values())
+    # (a fitted fixed point only of a contracting map: near or past |lambda| = 1 it is ill-determined)
+    fitted = all(m is not None and m.fixed_point is not None and m.max_modulus < 1.0 for m in maps.values())
     fixed = {s: maps[s].fixed_point for s in SIDES} if fitted else settled
     diff = fixed["left"] - mirror * fixed["right"]
     rel = np.abs(diff) / scale
@@ -329,7 +330,7 @@ def analyse_cycle(*, t_ns: np.ndarray, X: np.ndarray, sides: Sequence[str], scal
         "distance": float(np.linalg.norm(diff / scale)),
         "distance_definition": "|x*_left - mirror(x*_right)| in units of the cycle size, x*_s the fixed point of "
                                "side s's stride map" + ("" if fitted else
-                                                        " (not fitted here: the mean of its settled states)"),
+                                                        " (no contracting fit here: the mean of its settled states)"),
         "per_coordinate": {n: float(v) for n, v in zip(names, diff)},
         "largest": names[j], "largest_relative": float(rel[j]),
         "fixed_points": {s: {n: float(v) for n, v in zip(names, fixed[s])} for s in SIDES},
