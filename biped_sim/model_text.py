@@ -5,7 +5,10 @@ it was loaded from, verbatim (comments kept), when that file still parses to the
 configuration; otherwise (a variant made with :func:`~biped_sim.config.with_choices`, as
 ``biped search`` and the tests make, or a file changed since) the configuration written out
 in the model file's layout.  Either way :func:`config_from_text` of it is equal to the
-configuration, which :func:`model_yaml` checks before it returns.
+configuration, which :func:`model_yaml` checks before it returns.  (The deliberate
+duplicate of ``parse_model``'s layout is :func:`config_document`; a field added to the model
+file that it does not know is still carried for the usual variants, which only change open
+choices, and makes the other ones fail loudly instead of writing a partial model.)
 
 In a bag the text is the MCAP metadata record ``vla_biped.model`` (key ``model.yaml``),
 written before the first chunk so that a killed recorder's bag keeps it too; see
@@ -75,24 +78,46 @@ def config_from_text(text: str, *, source: str = "<text>") -> ModelConfig:
     return parse_model(data, source=source)
 
 
+def _reproduces(doc, cfg: ModelConfig) -> bool:
+    try:
+        return parse_model(doc) == cfg
+    except ConfigError:
+        return False
+
+
 def model_yaml(cfg: ModelConfig) -> str:
-    """The complete model file of ``cfg`` (module doc)."""
+    """The complete model file of ``cfg`` (module doc): the source file verbatim when it
+    parses to ``cfg``; else that file's document with ``cfg``'s open choices (what
+    :func:`~biped_sim.config.with_choices` changes; fields this module does not know are
+    kept); else ``cfg`` written out by :func:`config_document`.  Raises
+    :class:`ConfigError` rather than return a file that does not reproduce ``cfg``."""
+    import copy
+
     import yaml
 
-    text = None
+    header = f"# vla_biped model: the configuration of the run (from {cfg.source}, as modified for it)\n"
     try:
-        if load_model(cfg.source) == cfg:
-            with open(cfg.source, encoding="utf-8") as fh:
-                text = fh.read()
-    except (ConfigError, OSError, TypeError):
-        text = None
-    if text is None:
-        text = (f"# vla_biped model: the configuration of the run (from {cfg.source}, as modified for it)\n"
-                + yaml.safe_dump(config_document(cfg), sort_keys=False, default_flow_style=False))
-    if config_from_text(text, source="model_yaml") != cfg:
+        with open(cfg.source, encoding="utf-8") as fh:
+            text = fh.read()
+        doc = yaml.safe_load(text)
+    except (OSError, TypeError, yaml.YAMLError):
+        doc = None
+    if doc is not None:
+        if _reproduces(doc, cfg):
+            return text
+        try:
+            doc = copy.deepcopy(doc)
+            for name, c in cfg.open_choices.items():
+                doc["open_choices"][name]["value"] = _plain(c.value)
+        except (KeyError, TypeError):
+            doc = None
+        if doc is not None and _reproduces(doc, cfg):
+            return header + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+    doc = config_document(cfg)
+    if not _reproduces(doc, cfg):
         # a field of ModelConfig that config_document does not write: never carry a partial model
         raise ConfigError("model_yaml", "the written model file does not reproduce the configuration", cfg.source)
-    return text
+    return header + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
 
 
 __all__ = ["MODEL_KEY", "MODEL_RECORD_KEY", "config_document", "config_from_text", "model_yaml"]

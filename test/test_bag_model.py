@@ -36,6 +36,10 @@ def test_model_file_round_trips():
     text = model_yaml(var)
     assert text.startswith('# vla_biped model: the configuration of the run')
     assert config_from_text(text) == var and config_from_text(text) != cfg
+    # a configuration changed beyond its open choices is written out field by field
+    import dataclasses as dc
+    moved = dc.replace(var, gravity=9.7, upper_body_box=(0.3, 0.25, 0.41))
+    assert config_from_text(model_yaml(moved)) == moved
 
 
 def test_recorder_writes_the_model_as_an_mcap_metadata_record(other_model, tmp_path):
