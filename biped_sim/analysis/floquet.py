@@ -244,6 +244,16 @@ def _spread(X, groups, scale):
 SIDES = ("left", "right")
 
 
+def _disagreement(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest distance between two sets of multipliers paired best (every pairing for a
+    small set: sorting can pair a complex pair with two close real ones crosswise)."""
+    from itertools import permutations
+
+    if len(a) > 7:
+        return float(np.max(np.abs(np.sort_complex(a) - np.sort_complex(b))))
+    return float(min(np.max(np.abs(a - b[list(p)])) for p in permutations(range(len(b)))))
+
+
 def analyse_cycle(*, t_ns: np.ndarray, X: np.ndarray, sides: Sequence[str], scale: np.ndarray,
                   mirror: np.ndarray, names: Sequence[str], units: Optional[Sequence[str]] = None,
                   tol: float = 0.1, linear_tol: float = 0.5, min_tail: int = 4,
@@ -303,9 +313,7 @@ def analyse_cycle(*, t_ns: np.ndarray, X: np.ndarray, sides: Sequence[str], scal
         stride = dict(m.as_dict(names), side=head, fit_from_step=int(k_lin),
                       by_side={s: maps[s].as_dict(names) for s in SIDES})
         if maps["left"].dimension == maps["right"].dimension:
-            a = np.sort_complex(maps["left"].multipliers)
-            b = np.sort_complex(maps["right"].multipliers)
-            stride["side_disagreement"] = float(np.max(np.abs(a - b)))
+            stride["side_disagreement"] = _disagreement(maps["left"].multipliers, maps["right"].multipliers)
         stride["fit"] = ("affine least squares x_{k+2} = A x_k + b per supporting side on the section scaled by "
                          f"the cycle size and reduced to the excited directions (singular values > {rank_tol:g} of "
                          f"the largest), from the first step within {linear_tol:g} of the cycle size (linear "
