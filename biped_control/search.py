@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from biped_sim.config import _NULLABLE_CHOICES, _PAIR_CHOICES, DEFAULT_MODEL_PATH, ModelConfig, load_model, with_choices
+from biped_sim.config import _NULLABLE_CHOICES, ConfigError, _PAIR_CHOICES, DEFAULT_MODEL_PATH, ModelConfig, load_model, with_choices
 from biped_sim.model import model_from_config
 
 from .loop import L_HEADZ, L_WAISTZ, ClosedLoop
@@ -167,6 +167,10 @@ def _evaluate(job):
     for c in cases:
         try:
             out.append(evaluate_case(cfg, c, horizon))
+        except ConfigError as exc:  # e.g. an initial posture with the free foot below the floor
+            out.append({"case": c, "time_s": 0.0, "fell": False, "simulator": False,
+                        "reason": f"invalid: {exc}", "steps": 0,
+                        "forward_steps": 0, "progress_m": 0.0, "head_above_waist_m": 0.0})
         except Exception as exc:  # a candidate that crashes the plant scores zero, with the reason kept
             out.append({"case": c, "time_s": 0.0, "fell": False, "simulator": True,
                         "reason": f"simulator: error: {exc}", "steps": 0,

@@ -73,7 +73,8 @@ F_LT = 7            # 7, 8: free toe/heel tangential force [N]
 F_PFRIC = 9         # friction power (<= 0) [W]
 F_PCON = 10         # power of the constraint forces along their rows (drift; ~0) [W]
 F_PSTOP = 11        # power of the stop forces [W]
-F_STOP = 12         # 12.. stop forces
+F_SLIPC = 12        # the slipping support's normal-force coefficient (see stage(); 1 without slip)
+F_STOP = 13         # 13.. stop forces
 F_LEN = F_STOP + MAX_STOPS
 
 # books (float64, B_LEN): integrated over the run.  B_PULL*: the rooted support's pull
@@ -92,7 +93,7 @@ Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_t
                         "fall_head_z need_airborne clearance stop_k stop_c rooted",
                  defaults=(False,))   # rooted: the plant always sets it from simulation.support_model
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid adv advi vis visn")
+                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S")
 
 
 def cworkspace(n: int) -> CWork:
@@ -106,7 +107,8 @@ def cworkspace(n: int) -> CWork:
                  # scratch rows of advance()/helpers, so that a step allocates nothing
                  adv=z((34, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64),
                  # the modes visited at the current instant (cycle detection in advance())
-                 vis=np.zeros((MAX_VISITED, MODE_LEN), dtype=np.int64), visn=np.zeros(1, dtype=np.int64))
+                 vis=np.zeros((MAX_VISITED, MODE_LEN), dtype=np.int64), visn=np.zeros(1, dtype=np.int64),
+                 S=z((MAX_ROWS + 1, MAX_ROWS + 1)))
 
 
 # ----------------------------------------------------------------------------- kinematics helpers
@@ -317,6 +319,35 @@ def _assemble_rows(kt, geo, q, mode, fs, ws, cw, with_bias, stick_attempt, new_p
 
 
 @nb.njit(**_JIT)
+def _schur_last(A, msz, S):
+    """A[k, k] - A[k, :k] A[:k, :k]^-1 A[:k, k] for k = msz - 1 (Gaussian elimination of the
+    first k unknowns with partial pivoting on the copy S; A is not changed)."""
+    k = msz - 1
+    if k == 0:
+        return A[0, 0]
+    for i in range(msz):
+        for j in range(msz):
+            S[i, j] = A[i, j]
+    for c in range(k):
+        piv = c
+        for i in range(c + 1, k):
+            if abs(S[i, c]) > abs(S[piv, c]):
+                piv = i
+        if S[piv, c] == 0.0:
+            return A[k, k]
+        if piv != c:
+            for j in range(msz):
+                tmp = S[c, j]
+                S[c, j] = S[piv, j]
+                S[piv, j] = tmp
+        for i in range(c + 1, msz):
+            f = S[i, c] / S[c, c]
+            for j in range(c, msz):
+                S[i, j] -= f * S[c, j]
+    return S[k, k]
+
+
+@nb.njit(**_JIT)
 def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     """Accelerations (cw.qdd) and contact forces/powers (cw.forces) for one state and mode.
 
@@ -395,6 +426,11 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
             if cw.rows_kind[c] == 0:
                 cw.A[r, c] += 1.0
         cw.A[r, m] += 1.0
+        # N_sup (1 - ar.M^-1 G_slip) = ...: the kinetic friction of the slip acts back on the
+        # normal force through the dynamics; this coefficient (its Schur complement with
+        # the other rows) must stay well above 0, else the slipping mode is ill-posed
+        # (the support's Painleve case: N grows without bound, or has no solution)
+        F[F_SLIPC] = _schur_last(cw.A, msz, cw.S)
     if msz > 0:
         if not _gauss(cw.A, cw.rhsA, msz, cw.sol):
             return False
@@ -654,6 +690,7 @@ N_EVCAND = 5 + MAX_STOPS
 TOL_F = 1e-9        # N: force thresholds (a contact force of -1e-9 N is still zero)
 TOL_G = 1e-11       # m, m/s, rad: event location tolerance
 TOL_P = 1e-9        # N s: an impulse of -1e-9 N s is round-off, not a pull
+SLIP_C_MIN = 0.25   # the least F_SLIPC of a well-posed support slip (walks: 0.77-3.5; Painleve: <= 0)
 V_WILD = 1e4        # rad/s, m/s: a rate no interval of a slipping support may reach (an ill-posed slip)
 EVBUF = 64
 
@@ -994,6 +1031,17 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     elif mode[M_PULL] == 1:
         mode[M_PULL] = 0
         _record(ev, evn, EV_SUP_PRESS, 0, t)
+    if mode[M_Y1] == 1 and F[F_SLIPC] < SLIP_C_MIN:
+        # the slipping mode is ill-posed here (the support's Painleve case, F_SLIPC): the
+        # foot sticks by a plastic tangential impulse (an impact without collision)
+        if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf_tau[0], free_buf_tau[2]) < 0:
+            return False, R_SINGULAR
+        mode[M_Y1] = 0
+        mode[M_SLIPBLOCK] = 1
+        qd[0] = 0.0
+        _record(ev, evn, EV_SUP_STICK, 0, t)
+        _record(ev, evn, EV_INCONSISTENT, 3, t)
+        return True, R_DONE
     # a pulled flat support is held flat: rocking onto a sole point needs the foot to press
     # (held at one point, the other would be driven into the floor and put back at once)
     if mode[M_Q1] == 0 and mode[M_PULL] == 0:
