@@ -51,10 +51,11 @@ from biped_sim import contact as C
 from biped_sim import kernel as K
 from biped_sim.model import Model
 from biped_sim.ros import ParamError
-from biped_sim.ros.runtime import NodeBase, run_node
+from biped_sim.ros.runtime import RCLPY, NodeBase, run_node
 from biped_sim.tree import Root
 
 from . import topics as T
+from .handshake import pending, steady_timer as _steady_timer, wait_for_parameter
 from .plant_node import control_steps, model_for, point_world
 from .wire import Wire
 
@@ -142,15 +143,53 @@ class ControllerNode(NodeBase):
         self.finished = False
         self.commands = 0
         self.vision_corrections = 0
+        self.wait_for = wait_for_parameter(self)
         self.wire = Wire(self.runtime)
         cmd = T.topic(T.COMMAND_TOPIC)
-        self._pub = self.create_publisher(cmd.type, cmd.name, cmd.qos)
+        self._pub = self.create_publisher(cmd.type, cmd.name, T.writer_qos(cmd))
+        self.subscribed = False
+        if self.runtime == RCLPY:
+            # the start handshake (biped_sim.nodes.handshake): compiled code loaded and the
+            # command writer matched before the plant can see this node subscribed
+            self._warm_up()
+            self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
+        else:
+            self._subscribe()
+
+    def _subscribe(self):
         subs = {'/gait/events': self._on_event, '/gait/mode': self._on_mode,
                 '/gait/exchange_state': self._on_exchange_state,
                 '/support/joint_states': self._on_support, '/head_pose': self._on_head,
                 '/joint_states': self._on_joint_states}
         for t in T.subscribed_by('controller'):
             self.create_subscription(t.type, t.name, subs[t.name], t.qos)
+        self.subscribed = True
+
+    def _on_gate(self):
+        if not pending(self.ros_node, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for):
+            self._gate.cancel()
+            self.ros_node.destroy_timer(self._gate)
+            self._subscribe()
+
+    def _warm_up(self):
+        """Call every compiled function of a command once (on scratch data), so that a
+        cold JIT cache costs start-up time instead of the first period."""
+        root = self.model.tree().root
+        tr = self._tree(root.side, root.pivot)
+        n = tr.tree.n
+        q, W = np.zeros(n), np.zeros(3)
+        self._reference_now(tr, q, W, 0, sliding=False)
+        self._reference_now(tr, q, W, 0)
+        ws, WR, Wp = K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3))
+        row, tau, ctl = np.zeros(n), np.zeros(n), np.zeros(4)
+        combined_torque_k(tr.kt, q, W, 0.0, 0.0, ctl[1:4], False, False, self.p, self.iv,
+                          tr.head_body, tr.head_off, tr.ref_off, ws, WR, Wp, row, tau)
+        if self.head_source == 'estimate':
+            combined_torque_est_k(tr.kt, q, W, np.int64(0), np.zeros(3), 0.0, 0.0, ctl[1:4],
+                                  False, False, self.p, self.iv, tr.head_body, tr.head_off,
+                                  tr.ref_off, ws, WR, Wp, row, tau, np.zeros(3))
+        self._cur = None
+        self.ctl[:] = 0.0
 
     # ---------------------------------------------------------------- parameters
     def _declare_control_params(self, cfg) -> ControlParams:

@@ -49,9 +49,12 @@ from biped_sim.ros.runtime import RCLPY, NodeBase, run_node
 from biped_sim.tree import Root, other
 
 from . import topics as T
+from .handshake import pending, wait_for_parameter
 from .wire import Wire, quat_from_matrix
 
 POLICIES = ('zero', 'hold')
+#: exit status of the plant process (and so of ``biped launch``) per end of the run
+EXIT_STATUS = {'duration': 0, 'fall': 0, 'interrupted': 130, 'controller_lost': 3}
 WORLD = 'world'
 BASE = 'pelvis'
 DIAG_HW = 'plant'
@@ -154,11 +157,17 @@ class PlantNode(NodeBase):
         self.contact_dec = _positive_int(self, 'contact_decimation', 10)
         self.energy_dec = _positive_int(self, 'energy_decimation', 50)
 
+        self.wait_for = wait_for_parameter(self)
+        self.exit_status = 0
         self.wire = Wire(self.runtime)
-        self._pub = {t.name: self.create_publisher(t.type, t.name, t.qos)
-                     for t in T.published_by('plant')}
+        self._pub = {t.name: self.create_publisher(t.type, t.name, T.writer_qos(t))
+                     for t in T.published_by('plant') if t.name != '/tf' or self.wire.has_tf}
+        if not self.wire.has_tf:
+            self.get_logger().warning(
+                "tf2_msgs is not installed: the plant does not publish /tf (the recorder "
+                "derives world -> pelvis from the state, at tf_decimation)")
         cmd = T.topic(T.COMMAND_TOPIC)
-        self.create_subscription(cmd.type, cmd.name, self._on_command, cmd.qos)
+        self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command, cmd.qos)
 
         pl = self.plant = Plant(self.model)
         pl.on_exchange = self._on_exchange
@@ -183,6 +192,7 @@ class PlantNode(NodeBase):
         # run state
         self.started = False
         self.finished = False
+        self.done = False
         self.end_reason: Optional[str] = None
         self.waiting = False
         self._wait_start = 0.0
@@ -279,7 +289,7 @@ class PlantNode(NodeBase):
         info = self._info(pl.tree)
         WR, Wp = self._frames()
         W = pl.W_p_root
-        if final is not None or k % self.tf_dec == 0:
+        if (final is not None or k % self.tf_dec == 0) and '/tf' in pub:
             pel = point_world(WR, Wp, info.pelvis, info.pelvis_com, W)
             pub['/tf'].publish(w.tf([(t, WORLD, BASE, pel, quat_from_matrix(WR[info.pelvis]))]))
         if k >= 1 and (k % self.contact_dec == 0 or final is not None):
@@ -386,11 +396,14 @@ class PlantNode(NodeBase):
             msg += f': {pl.fallen.reason}'
         if self.command_timeouts:
             msg += f'; {self.command_timeouts} command timeout(s), policy {self.timeout_policy}'
+        wall = time.monotonic() - self._start_wall
+        if wall > 0:
+            # from t = 0 (handshake and loading excluded): what biped bench reads
+            msg += f'; {wall:.3f} s wall, real-time factor {pl.t_ns * 1e-9 / wall:.4f}'
         self.get_logger().info(msg)
-        if self.runtime == RCLPY:
-            import rclpy
-
-            rclpy.try_shutdown()
+        self.exit_status = EXIT_STATUS.get(reason, 1)
+        # rclpy: run_node ends the process (after drain: every message delivered)
+        self.done = True
 
     def end_run(self, reason: str = 'interrupted'):
         """End the run now (Ctrl-C, controller lost): report it and publish the final energy."""
@@ -446,31 +459,78 @@ class PlantNode(NodeBase):
 
     # ------------------------------------------------------------------ rclpy
     def _setup_rclpy(self):
-        """rclpy only: a steady-clock timer (the sim clock stands still while waiting) for the
-        startup wait and the command deadline (rclpy Jazzy ``Node.create_timer(..., clock=)``)."""
+        """rclpy only: load the compiled kernels now (a cold JIT cache takes minutes: that
+        must not fall into the first period), then a steady-clock timer (the sim clock stands
+        still while waiting) for the start handshake and the command deadline (rclpy Jazzy
+        ``Node.create_timer(..., clock=)``)."""
         from rclpy.clock import Clock, ClockType
 
-        period = min(0.05, self.command_timeout_s / 4.0)
+        self._warm_up()
+        self._start_wall = self._last_report = time.monotonic()
+        self._writers = {name: p._pub for name, p in self._pub.items()}
+        period = min(0.01, self.command_timeout_s / 4.0)
         self._timer = self.ros_node.create_timer(period, self._on_wall_timer,
                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _warm_up(self):
+        """One step of a scratch plant and one log row (the kernels the run calls)."""
+        scratch = Plant(self.model)
+        n = scratch.tree.n
+        info = TreeInfo.of(scratch.tree, self.psi_point)
+        WR, Wp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+        ws = K.workspace(n)
+        K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
+        C.world_frames(scratch.kt, ws, WR, Wp)
+        log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
+        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch._mode,
+                 scratch.W_p_root, np.int64(info.head_body), info.head_off,
+                 scratch.root.side == 'right', np.int64(0), WR, Wp, log, cnt)
+        scratch.step(tau=np.zeros(n))
+        scratch.contact_forces()
+        scratch.link_energies()
 
     def _on_wall_timer(self):
         if self.finished:
             return
         now = time.monotonic()
         if not self.started:
-            node = self.ros_node
-            ready = (node.count_subscribers('/joint_states') > 0
-                     and node.count_subscribers('/head_pose/ground_truth') > 0
-                     and node.count_publishers(T.COMMAND_TOPIC) > 0)
-            if ready or now - self._start_wall > self.startup_timeout_s:
-                if not ready:
-                    self.get_logger().warning('starting without a connected controller/vision '
-                                              f'after {self.startup_timeout_s:g} s')
+            waiting = pending(self.ros_node, self._writers, self.wait_for)
+            if 'controller' in self.wait_for and not self._pub_count_ok():
+                waiting.append(f'{T.COMMAND_TOPIC}: no matched controller publisher')
+            if not waiting:
+                self.get_logger().info(
+                    f'every subscriber matched ({", ".join(self.wait_for) or "none"}) after '
+                    f'{now - self._start_wall:.2f} s: starting t = 0')
                 self.start()
+            elif now - self._start_wall > self.startup_timeout_s:
+                self.get_logger().warning(
+                    f'starting after {self.startup_timeout_s:g} s without a complete graph: '
+                    + '; '.join(waiting))
+                self.start()
+            elif now - self._last_report > 5.0:
+                self._last_report = now
+                self.get_logger().info('start handshake: ' + '; '.join(waiting))
             return
         if self.waiting and now - self._wait_start >= self.command_timeout_s:
             self.command_timeout(now - self._wait_start)
+
+    def drain(self, timeout_s: float = 2.0):
+        """rclpy, at the end of the process: a run still going ends as interrupted (its
+        ``run_end`` and final ``/energy`` published), and every message is delivered to the
+        matched readers before the writers go."""
+        from rclpy.duration import Duration
+
+        if not self.finished:
+            if self.started:
+                self.end_run('interrupted')
+            else:
+                self.finished, self.end_reason, self.exit_status = True, 'interrupted', 130
+                return
+        for pub in self._pub.values():
+            pub._pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
+    def _pub_count_ok(self) -> bool:
+        return self._cmd_sub.get_publisher_count() > 0
 
 
 def main(args=None):

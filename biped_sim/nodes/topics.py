@@ -208,6 +208,22 @@ TOPIC_BY_NAME: Dict[str, Topic] = {t.name: t for t in TOPICS}
 COMMAND_TOPIC = '/effort_controller/commands'
 
 
+#: KEEP_LAST depth of every writer of a volatile topic: a reliable reader that falls behind
+#: (the recorder, on loaded cores) has this many samples of slack before the writer would
+#: overwrite one it has not acknowledged (1000 periods = 0.2 s at 5 kHz)
+WRITER_DEPTH = 1000
+
+
+def writer_qos(t: 'Topic') -> QosProfile:
+    """The QoS a node publishes ``t`` with: the table's, with :data:`WRITER_DEPTH` history
+    (latched topics keep theirs)."""
+    q = t.qos
+    if q.durability == 'transient_local' or q.history == 'keep_all':
+        return q
+    return QosProfile(depth=max(q.depth, WRITER_DEPTH), history=q.history,
+                      reliability=q.reliability, durability=q.durability)
+
+
 def topic(name: str) -> Topic:
     return TOPIC_BY_NAME[name]
 

@@ -21,11 +21,12 @@ from __future__ import annotations
 import numpy as np
 
 from biped_sim.ros import ParamError
-from biped_sim.ros.runtime import EMBEDDED, NodeBase, run_node
+from biped_sim.ros.runtime import EMBEDDED, RCLPY, NodeBase, run_node
 from biped_vision.errors import VisionConfigError
 from biped_vision.simulated import MODES, SimulatedVision, VisionSettings
 
 from . import topics as T
+from .handshake import pending, steady_timer as _steady_timer, wait_for_parameter
 from .wire import Wire, matrix_from_quat, quat_from_matrix
 
 
@@ -60,12 +61,17 @@ class VisionNode(NodeBase):
         self.settings = settings
         self.wire = Wire(self.runtime)
         out = T.topic('/head_pose')
-        self._pub = self.create_publisher(out.type, out.name, out.qos)
+        self._pub = self.create_publisher(out.type, out.name, T.writer_qos(out))
         st = T.topic('/head_pose/status')
-        self._status = self.create_publisher(st.type, st.name, st.qos)
-        gt = T.topic('/head_pose/ground_truth')
-        self.create_subscription(gt.type, gt.name, self._on_truth, gt.qos)
+        self._status = self.create_publisher(st.type, st.name, T.writer_qos(st))
         self.frames = 0
+        self.wait_for = wait_for_parameter(self)
+        if self.runtime == RCLPY:
+            # start handshake (biped_sim.nodes.handshake): subscribe to the plant only once
+            # this node's writers are matched
+            self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
+        else:
+            self._subscribe()
         self.published = 0
         self._announced = False
         if self.runtime == EMBEDDED:
@@ -73,6 +79,17 @@ class VisionNode(NodeBase):
             self._PoseCov = ts._PoseCov
             self._PoseCovStamped = ts._PoseCovStamped
             self._zero_cov = np.zeros(36)
+
+    def _subscribe(self):
+        gt = T.topic('/head_pose/ground_truth')
+        self.create_subscription(gt.type, gt.name, self._on_truth, gt.qos)
+
+    def _on_gate(self):
+        writers = {'/head_pose': self._pub._pub, '/head_pose/status': self._status._pub}
+        if not pending(self.ros_node, writers, self.wait_for):
+            self._gate.cancel()
+            self.ros_node.destroy_timer(self._gate)
+            self._subscribe()
 
     def _announce(self, t: int):
         vals = {'t_ns': t}

@@ -24,6 +24,7 @@ they build the dataclasses positionally (the field order is checked once).
 
 from __future__ import annotations
 
+import array
 import math
 import struct
 from typing import Callable, Dict, Iterable, Sequence
@@ -98,6 +99,8 @@ def _positional_ok(types) -> bool:
 class Wire:
     """Message builders of one runtime (``'embedded'`` or ``'rclpy'``)."""
 
+    has_tf = True
+
     def __init__(self, runtime: str = EMBEDDED):
         if runtime not in (EMBEDDED, RCLPY):
             raise ValueError(f'unknown runtime {runtime!r}')
@@ -132,6 +135,36 @@ class Wire:
             if not _positional_ok(t):   # pragma: no cover - another rosbags' field order
                 raise RuntimeError('the typestore dataclasses do not have the field order '
                                    'that biped_sim.nodes.wire builds them with')
+        else:
+            # the generated classes, built with keyword arguments (no generic field setter:
+            # every publish of the 5 kHz loop goes through here)
+            c = M.message_class
+            self._Time = c('builtin_interfaces/msg/Time', RCLPY)
+            self._Header = c('std_msgs/msg/Header', RCLPY)
+            self._JointState = c('sensor_msgs/msg/JointState', RCLPY)
+            self._Point = c('geometry_msgs/msg/Point', RCLPY)
+            self._Quat = c('geometry_msgs/msg/Quaternion', RCLPY)
+            self._Vec = c('geometry_msgs/msg/Vector3', RCLPY)
+            self._Pose = c('geometry_msgs/msg/Pose', RCLPY)
+            self._PoseStamped = c('geometry_msgs/msg/PoseStamped', RCLPY)
+            self._PoseCov = c('geometry_msgs/msg/PoseWithCovariance', RCLPY)
+            self._PoseCovStamped = c('geometry_msgs/msg/PoseWithCovarianceStamped', RCLPY)
+            self._Wrench = c('geometry_msgs/msg/Wrench', RCLPY)
+            self._WrenchStamped = c('geometry_msgs/msg/WrenchStamped', RCLPY)
+            self._PointStamped = c('geometry_msgs/msg/PointStamped', RCLPY)
+            self._Clock = c('rosgraph_msgs/msg/Clock', RCLPY)
+            self._String = c('std_msgs/msg/String', RCLPY)
+            self._F64MA = c('std_msgs/msg/Float64MultiArray', RCLPY)
+            self._Layout = c('std_msgs/msg/MultiArrayLayout', RCLPY)
+            self._Dim = c('std_msgs/msg/MultiArrayDimension', RCLPY)
+            self._TS = c('geometry_msgs/msg/TransformStamped', RCLPY)
+            self._Transform = c('geometry_msgs/msg/Transform', RCLPY)
+            self._Diag = c('diagnostic_msgs/msg/DiagnosticStatus', RCLPY)
+            self._KV = c('diagnostic_msgs/msg/KeyValue', RCLPY)
+            # tf2_msgs has no PyPI wheel: without it the nodes do not publish /tf (the
+            # recorder derives it, see recorder_node)
+            self.has_tf = M.rclpy_available('tf2_msgs/msg/TFMessage')
+            self._TF = c('tf2_msgs/msg/TFMessage', RCLPY) if self.has_tf else None
 
     # -- helpers -----------------------------------------------------------------------
     def _make(self, type_name, **fields):
@@ -146,7 +179,7 @@ class Wire:
             self._time_ns, self._time_obj = ns, obj
             return obj
         sec, nsec = _split_ns(ns)
-        return self._make('builtin_interfaces/msg/Time', sec=sec, nanosec=nsec)
+        return self._Time(sec=sec, nanosec=nsec)
 
     _time_ns = None
     _time_obj = None
@@ -181,9 +214,7 @@ class Wire:
             h = self._Header(self.time(ns), frame_id)
             self._hcache[frame_id] = (ns, h)
             return h
-        sec, nsec = _split_ns(ns)
-        return self._make('std_msgs/msg/Header', stamp={'sec': sec, 'nanosec': nsec},
-                          frame_id=frame_id)
+        return self._Header(stamp=self.time(ns), frame_id=frame_id)
 
     @staticmethod
     def _hdict(ns, frame_id):
@@ -194,13 +225,12 @@ class Wire:
     def clock(self, ns: int):
         if self.runtime == EMBEDDED:
             return self._Clock(self.time(ns))
-        sec, nsec = _split_ns(ns)
-        return self._make('rosgraph_msgs/msg/Clock', clock={'sec': sec, 'nanosec': nsec})
+        return self._Clock(clock=self.time(ns))
 
     def string(self, text: str):
         if self.runtime == EMBEDDED:
             return self._String(data=text)
-        return self._make('std_msgs/msg/String', data=text)
+        return self._String(data=text)
 
     def joint_state(self, ns: int, frame_id: str, names: Sequence[str], position, velocity,
                     effort=()):
@@ -208,18 +238,16 @@ class Wire:
         if self.runtime == EMBEDDED:
             return self._JointState(self.header(ns, frame_id), names, _f64(position),
                                     _f64(velocity), _f64(effort))
-        return self._make('sensor_msgs/msg/JointState', header=self._hdict(ns, frame_id),
-                          name=list(names), position=[float(x) for x in position],
-                          velocity=[float(x) for x in velocity],
-                          effort=[float(x) for x in effort])
+        return self._JointState(header=self.header(ns, frame_id), name=list(names),
+                                position=_darray(position), velocity=_darray(velocity),
+                                effort=_darray(effort))
 
     def pose_stamped(self, ns: int, frame_id: str, p, q):
         if self.runtime == EMBEDDED:
             pose = self._Pose(self._Point(float(p[0]), float(p[1]), float(p[2])),
                               self._Quat(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
             return self._PoseStamped(self.header(ns, frame_id), pose)
-        return self._make('geometry_msgs/msg/PoseStamped', header=self._hdict(ns, frame_id),
-                          pose=_pose_dict(p, q))
+        return self._PoseStamped(header=self.header(ns, frame_id), pose=self._rpose(p, q))
 
     def pose_cov_stamped(self, ns: int, frame_id: str, p, q, covariance=None):
         cov = np.zeros(36) if covariance is None else _f64(covariance).reshape(36)
@@ -227,33 +255,37 @@ class Wire:
             pose = self._Pose(self._Point(float(p[0]), float(p[1]), float(p[2])),
                               self._Quat(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
             return self._PoseCovStamped(self.header(ns, frame_id), self._PoseCov(pose, cov))
-        return self._make('geometry_msgs/msg/PoseWithCovarianceStamped',
-                          header=self._hdict(ns, frame_id),
-                          pose={'pose': _pose_dict(p, q), 'covariance': cov.tolist()})
+        return self._PoseCovStamped(header=self.header(ns, frame_id),
+                                    pose=self._PoseCov(pose=self._rpose(p, q),
+                                                       covariance=np.array(cov)))
 
     def wrench_stamped(self, ns: int, frame_id: str, force, torque=(0.0, 0.0, 0.0)):
         if self.runtime == EMBEDDED:
             w = self._Wrench(self._Vec(float(force[0]), float(force[1]), float(force[2])),
                              self._Vec(float(torque[0]), float(torque[1]), float(torque[2])))
             return self._WrenchStamped(self.header(ns, frame_id), w)
-        return self._make('geometry_msgs/msg/WrenchStamped', header=self._hdict(ns, frame_id),
-                          wrench={'force': _xyz(force), 'torque': _xyz(torque)})
+        return self._WrenchStamped(header=self.header(ns, frame_id),
+                                   wrench=self._Wrench(force=self._vec(force),
+                                                       torque=self._vec(torque)))
 
     def point_stamped(self, ns: int, frame_id: str, p):
         if self.runtime == EMBEDDED:
             return self._PointStamped(self.header(ns, frame_id),
                                       self._Point(float(p[0]), float(p[1]), float(p[2])))
-        return self._make('geometry_msgs/msg/PointStamped', header=self._hdict(ns, frame_id),
-                          point=_xyz(p))
+        return self._PointStamped(header=self.header(ns, frame_id),
+                                  point=self._Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
 
     def float64_array(self, data, dims: Sequence[tuple]):
         """``dims``: (label, size, stride) of each dimension."""
         if self.runtime == EMBEDDED:
             return self._F64MA(self._layout(dims), _f64(data))
-        return self._make('std_msgs/msg/Float64MultiArray',
-                          layout={'dim': [{'label': lab, 'size': int(s), 'stride': int(st)}
-                                          for lab, s, st in dims], 'data_offset': 0},
-                          data=[float(x) for x in data])
+        key = tuple(map(tuple, dims))
+        layout = self._lcache.get(key)
+        if layout is None:
+            layout = self._lcache[key] = self._Layout(
+                dim=[self._Dim(label=lab, size=int(s), stride=int(st)) for lab, s, st in dims],
+                data_offset=0)
+        return self._F64MA(layout=layout, data=_darray(data))
 
     def tf(self, transforms: Iterable[tuple]):
         """``transforms``: (stamp_ns, parent, child, translation (3), quaternion xyzw)."""
@@ -267,15 +299,14 @@ class Wire:
                 out.append(self._TS(header=self.header(ns, parent), child_frame_id=child,
                                     transform=tr))
             return self._TF(transforms=out)
-        items = []
-        for ns, parent, child, t, q in transforms:
-            items.append(self._make(
-                'geometry_msgs/msg/TransformStamped', header=self._hdict(ns, parent),
-                child_frame_id=child,
-                transform={'translation': _xyz(t),
-                           'rotation': {'x': float(q[0]), 'y': float(q[1]), 'z': float(q[2]),
-                                        'w': float(q[3])}}))
-        return self._make('tf2_msgs/msg/TFMessage', transforms=items)
+        if self._TF is None:
+            raise M.MessageError("message type 'tf2_msgs/msg/TFMessage': the message package "
+                                 "'tf2_msgs' is not installed")
+        items = [self._TS(header=self.header(ns, parent), child_frame_id=child,
+                          transform=self._Transform(translation=self._vec(t),
+                                                    rotation=self._quat(q)))
+                 for ns, parent, child, t, q in transforms]
+        return self._TF(transforms=items)
 
     def diagnostic(self, level: int, name: str, message: str, hardware_id: str,
                    values: Dict[str, str]):
@@ -283,9 +314,28 @@ class Wire:
             return self._Diag(level=int(level), name=name, message=message,
                               hardware_id=hardware_id,
                               values=[self._KV(key=k, value=str(v)) for k, v in values.items()])
-        return self._make('diagnostic_msgs/msg/DiagnosticStatus', level=bytes([int(level)]),
-                          name=name, message=message, hardware_id=hardware_id,
-                          values=[{'key': k, 'value': str(v)} for k, v in values.items()])
+        return self._Diag(level=bytes([int(level)]), name=name, message=message,
+                          hardware_id=hardware_id,
+                          values=[self._KV(key=k, value=str(v)) for k, v in values.items()])
+
+    # -- rclpy parts -------------------------------------------------------------------
+    def _vec(self, v):
+        return self._Vec(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+    def _quat(self, q):
+        return self._Quat(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+    def _rpose(self, p, q):
+        return self._Pose(position=self._Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                          orientation=self._quat(q))
+
+
+def _darray(a) -> array.array:
+    # array('d') is what the generated sequence<double> setter takes without a per-element
+    # check
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return out
 
 
 def _xyz(v):

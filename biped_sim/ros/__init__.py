@@ -8,9 +8,9 @@ and run on either
   types from the ``rosbags`` typestore (``Stores.ROS2_JAZZY``) and a deterministic
   lockstep executor on simulated time (see :class:`~biped_sim.ros.runtime.EmbeddedContext`).
 
-The runtime is chosen by :func:`~biped_sim.ros.runtime.select_runtime`: rclpy where it is
-importable unless the environment variable ``VLA_BIPED_RUNTIME=embedded`` says otherwise.
-Importing this package (or the embedded runtime) never imports rclpy.
+A node runs embedded when it is given an ``EmbeddedContext`` (the in-process path of
+``biped walk``), on rclpy otherwise (one process per node).  Importing this package (or the
+embedded runtime) never imports rclpy.
 
 Modules: ``runtime`` (nodes, contexts, executor, ``run_node``), ``params`` (ROS 2 parameter
 files and ``--ros-args``), ``messages`` (message construction on both runtimes), ``qos``

@@ -12,9 +12,12 @@ Node code builds messages with :func:`make` and never imports a message package 
   sequences become ``numpy`` arrays of the field's dtype (what the typestore's CDR
   serializer needs); string and message sequences are lists.  Nested messages may be given
   as dicts of their fields.
-* **rclpy** runtime: the real message class (``rosidl_runtime_py.utilities.get_message``)
-  filled with ``rosidl_runtime_py.set_message.set_message_fields`` (which also takes nested
-  dicts).
+* **rclpy** runtime: the real message class, imported from its generated package
+  (``sensor_msgs.msg.JointState``), its fields set by attribute (nested messages may be given
+  as dicts, sequences of messages as lists of instances or dicts).  ``rosidl_runtime_py`` is
+  not used: it has no PyPI wheel.  A message package that is not installed (``tf2_msgs`` on
+  the PyPI wheels) is a :class:`MessageError` naming it (:func:`rclpy_available` asks
+  without raising).
 
 A type name is ``pkg/msg/Type``; the short form ``pkg/Type`` is accepted and normalized.
 """
@@ -89,14 +92,35 @@ def message_class(type_name: str, runtime: str = 'embedded'):
     """The class of ``type_name`` on ``runtime`` ('embedded' or 'rclpy')."""
     type_name = normalize_type_name(type_name)
     if runtime == 'rclpy':
-        from rosidl_runtime_py.utilities import get_message
-
-        try:
-            return get_message(type_name)
-        except (AttributeError, ModuleNotFoundError, ValueError) as exc:
-            raise MessageError(f'unknown message type {type_name!r}: {exc}') from exc
+        return _rclpy_class(type_name)
     _fielddefs(type_name)
     return typestore().types[type_name]
+
+
+@functools.lru_cache(maxsize=None)
+def _rclpy_class(type_name: str):
+    import importlib
+
+    pkg, _, name = type_name.split('/')
+    try:
+        module = importlib.import_module(f'{pkg}.msg')
+    except ModuleNotFoundError as exc:
+        raise MessageError(f'message type {type_name!r}: the message package {pkg!r} is not '
+                           f'installed ({exc})') from None
+    cls = getattr(module, name, None)
+    if cls is None:
+        raise MessageError(f'message type {type_name!r}: package {pkg!r} has no message '
+                           f'{name!r}')
+    return cls
+
+
+def rclpy_available(type_name: str) -> bool:
+    """Whether the rclpy message class of ``type_name`` can be imported here."""
+    try:
+        _rclpy_class(normalize_type_name(type_name))
+        return True
+    except MessageError:
+        return False
 
 
 def type_name_of(msg) -> str:
@@ -240,22 +264,30 @@ def _is_rclpy_msg(value) -> bool:
 
 
 def _set_rclpy_fields(msg, fields):
-    """``set_message_fields`` plus what it refuses: message instances, also in sequences and
-    inside nested dicts (it only takes dicts for nested messages)."""
-    from rosidl_runtime_py.set_message import set_message_fields
-
-    plain = {}
+    """Set ``fields`` on an rclpy message: nested dicts recursively, message instances as
+    they are; the generated setters check types and bounds (AssertionError/TypeError)."""
+    slots = msg.get_fields_and_field_types()
     for name, value in fields.items():
-        if _is_rclpy_msg(value):
-            setattr(msg, name, value)
-        elif isinstance(value, (list, tuple)) and value and all(_is_rclpy_msg(v) for v in value):
-            setattr(msg, name, list(value))
-        elif isinstance(value, dict):
+        if name not in slots:
+            raise AttributeError(f'unknown field {name!r}; {type(msg).__name__} has '
+                                 f'{list(slots)}')
+        if isinstance(value, dict):
             _set_rclpy_fields(getattr(msg, name), value)
-        else:
-            plain[name] = value
-    if plain:
-        set_message_fields(msg, plain)
+            continue
+        if isinstance(value, (list, tuple)) and value and isinstance(value[0], dict):
+            inner = slots[name]
+            inner = inner[len('sequence<'):-1] if inner.startswith('sequence<') else inner
+            inner = inner.split(',')[0].rstrip('>').strip()
+            cls = _rclpy_class(normalize_type_name(inner))
+            items = []
+            for v in value:
+                m = cls()
+                _set_rclpy_fields(m, v)
+                items.append(m)
+            value = items
+        elif isinstance(value, np.ndarray) and value.dtype != object:
+            value = value.tolist() if slots[name].startswith('sequence<string') else value
+        setattr(msg, name, value)
 
 
 # ------------------------------------------------------------------------------- time
@@ -275,5 +307,6 @@ def time_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-__all__ = ['typestore', 'normalize_type_name', 'is_known', 'message_class', 'type_name_of',
+__all__ = ['typestore', 'normalize_type_name', 'is_known', 'message_class', 'rclpy_available',
+           'type_name_of',
            'make', 'time_msg', 'time_ns']

@@ -17,10 +17,9 @@ Node classes subclass :class:`NodeBase` and use only its methods::
     def main(args=None):
         run_node(Controller, args)
 
-Runtime selection (:func:`select_runtime`): ``rclpy`` when it is importable, unless
-``VLA_BIPED_RUNTIME=embedded``; ``VLA_BIPED_RUNTIME=rclpy`` demands rclpy.  Passing an
-:class:`EmbeddedContext` as ``context`` always means the embedded runtime.  The embedded
-runtime never imports rclpy.
+Runtime: a node given an :class:`EmbeddedContext` as ``context`` runs embedded (the
+in-process lockstep graph of ``biped walk``); any other node is a real rclpy node (a process
+of the node graph, :func:`run_node`).  The embedded runtime never imports rclpy.
 
 Embedded runtime
 ----------------
@@ -71,7 +70,6 @@ from biped_sim.ros import messages as _messages
 from biped_sim.ros import params as _params
 from biped_sim.ros.qos import CLOCK_QOS, QosLike, QosProfile, qos_profile
 
-ENV_VAR = 'VLA_BIPED_RUNTIME'
 RCLPY = 'rclpy'
 EMBEDDED = 'embedded'
 CLOCK_TOPIC = '/clock'
@@ -88,30 +86,6 @@ def rclpy_importable() -> bool:
         return importlib.util.find_spec('rclpy') is not None
     except (ImportError, ValueError):
         return False
-
-
-def runtime_available(name: str = RCLPY) -> bool:
-    """Whether runtime ``name`` can run here ('embedded' always can)."""
-    if name == EMBEDDED:
-        return True
-    if name == RCLPY:
-        return rclpy_importable()
-    raise RosRuntimeError(f"unknown runtime {name!r}; expected 'rclpy' or 'embedded'")
-
-
-def select_runtime(env: Optional[Dict[str, str]] = None) -> str:
-    """'rclpy' if importable and not disabled by ``VLA_BIPED_RUNTIME=embedded``, else 'embedded'."""
-    env = os.environ if env is None else env
-    want = env.get(ENV_VAR, '').strip().lower()
-    if want in ('', 'auto'):
-        return RCLPY if rclpy_importable() else EMBEDDED
-    if want == EMBEDDED:
-        return EMBEDDED
-    if want == RCLPY:
-        if not rclpy_importable():
-            raise RosRuntimeError(f'{ENV_VAR}=rclpy but rclpy cannot be imported')
-        return RCLPY
-    raise RosRuntimeError(f"{ENV_VAR} must be 'embedded', 'rclpy' or 'auto', got {want!r}")
 
 
 # ---------------------------------------------------------------------- small types
@@ -656,6 +630,9 @@ class _RclpySubscription:
     def qos_depth(self):
         return self.qos.depth
 
+    def get_publisher_count(self):
+        return self._sub.get_publisher_count()
+
 
 class _RclpyNode:
     """Adapter to ``rclpy.node.Node``; rclpy is imported here only."""
@@ -688,11 +665,11 @@ class _RclpyNode:
         pub = self.node.create_publisher(cls, topic, to_rclpy(qos))
         return _RclpyPublisher(pub, _messages.normalize_type_name(type_name), qos)
 
-    def create_subscription(self, type_name, topic, callback, qos):
+    def create_subscription(self, type_name, topic, callback, qos, raw=False):
         from biped_sim.ros.qos import to_rclpy
 
         cls = _messages.message_class(type_name, RCLPY)
-        sub = self.node.create_subscription(cls, topic, callback, to_rclpy(qos))
+        sub = self.node.create_subscription(cls, topic, callback, to_rclpy(qos), raw=raw)
         return _RclpySubscription(sub, _messages.normalize_type_name(type_name), qos)
 
     def declare_parameter(self, name, default):
@@ -738,7 +715,7 @@ class NodeBase:
     """Base of every node class of the stack; the same code runs on both runtimes.
 
     ``context``: an :class:`EmbeddedContext` (embedded runtime), an ``rclpy`` Context (rclpy
-    runtime) or ``None`` (the runtime of :func:`select_runtime`; the embedded one then uses
+    runtime) or ``None`` (rclpy's default context; ``runtime='embedded'`` then uses
     :func:`get_default_context`).  ``args``: this node's own command-line arguments
     (``--ros-args ...``, rclpy's ``cli_args``).  ``parameter_overrides``: ``{name: value}``
     that override every params file and ``-p`` rule.  ``runtime`` forces 'embedded' or
@@ -750,7 +727,7 @@ class NodeBase:
                  parameter_overrides: Optional[Dict[str, Any]] = None,
                  runtime: Optional[str] = None):
         if runtime is None:
-            runtime = EMBEDDED if isinstance(context, EmbeddedContext) else select_runtime()
+            runtime = EMBEDDED if isinstance(context, EmbeddedContext) else RCLPY
         if runtime == EMBEDDED:
             if context is None:
                 context = get_default_context()
@@ -797,8 +774,16 @@ class NodeBase:
         return self._impl.create_publisher(msg_type_name, topic, qos_profile(qos_depth))
 
     def create_subscription(self, msg_type_name: str, topic: str,
-                            callback: Callable[[Any], None], qos_depth: QosLike = 10):
-        """Subscription calling ``callback(msg)`` for each message delivered."""
+                            callback: Callable[[Any], None], qos_depth: QosLike = 10,
+                            *, raw: bool = False):
+        """Subscription calling ``callback(msg)`` for each message delivered.  ``raw``
+        (rclpy only): the callback gets the CDR bytes and the message info
+        (``callback(data, info)``, ``info['source_timestamp']`` [ns])."""
+        if raw:
+            if self.runtime != RCLPY:
+                raise RosRuntimeError('raw subscriptions exist on rclpy only')
+            return self._impl.create_subscription(msg_type_name, topic, callback,
+                                                  qos_profile(qos_depth), raw=True)
         return self._impl.create_subscription(msg_type_name, topic, callback,
                                               qos_profile(qos_depth))
 
@@ -844,55 +829,65 @@ class NodeBase:
 # ========================================================================= run_node
 
 
-def run_node(node_cls, args: Optional[List[str]] = None, *, runtime: Optional[str] = None,
-             **node_kwargs) -> int:
-    """The conventional thin ``main()`` of one node; returns an exit status.
+def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
+    """The conventional thin ``main()`` of one rclpy node process; returns an exit status
+    (the node's ``exit_status`` where it has one, the plant's end of run).
 
-    rclpy: ``rclpy.init(args=args)``, ``node = node_cls(**node_kwargs)``,
-    ``rclpy.spin(node.ros_node)`` until Ctrl-C (``KeyboardInterrupt``) or an external
-    shutdown (``rclpy.executors.ExternalShutdownException``), then ``node.destroy_node()``
-    and ``rclpy.try_shutdown()``.
-
-    embedded: an :class:`EmbeddedContext` of ``args`` (default ``sys.argv``), the node in
-    it, ``spin_until_idle()``, then ``destroy_node()`` and ``shutdown()`` -- a lone node
-    has nothing to wait for in lockstep.
+    ``rclpy.init(args=args)``, ``node = node_cls(**node_kwargs)``, spin until Ctrl-C or
+    SIGTERM (both raise ``KeyboardInterrupt`` here: rclpy's own handler would shut the
+    context down at once, before a recorder could take what is still in flight), an
+    external shutdown (``ExternalShutdownException``) or the node's own
+    ``rclpy.try_shutdown()``; then the node's ``drain()`` where it has one, then
+    ``node.destroy_node()`` (a recorder finishes its bag there) and ``rclpy.try_shutdown()``.
+    A node that cannot start (a bad parameter...) prints the error and returns 1.
     """
-    runtime = runtime or select_runtime()
-    if runtime == RCLPY:
-        import rclpy
-        from rclpy.executors import ExternalShutdownException
+    import signal
 
-        rclpy.init(args=args)
-        node = None
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from biped_sim.errors import BipedSimError
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    status = 0
+    try:
+        node = node_cls(runtime=RCLPY, **node_kwargs)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node.ros_node)
+        # a bounded wait, so that the Python signal handler runs within 0.1 s
+        while rclpy.ok() and not getattr(node, 'done', False):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BipedSimError as exc:
+        print(f'[{node_cls.__name__}] error: {exc}', file=sys.stderr, flush=True)
+        status = 1
+    finally:
         try:
-            node = node_cls(runtime=RCLPY, **node_kwargs)
-            rclpy.spin(node.ros_node)
-        except (KeyboardInterrupt, ExternalShutdownException):
+            if node is not None:
+                drain = getattr(node, 'drain', None)
+                if drain is not None:
+                    drain()
+                status = int(getattr(node, 'exit_status', 0) or 0)
+        except KeyboardInterrupt:   # a second Ctrl-C: finish the bag now
             pass
         finally:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-        return 0
-    if runtime != EMBEDDED:
-        raise RosRuntimeError(f"unknown runtime {runtime!r}; expected 'rclpy' or 'embedded'")
-    ctx = EmbeddedContext(sys.argv if args is None else args)
-    node = None
-    try:
-        node = node_cls(context=ctx, **node_kwargs)
-        ctx.spin_until_idle()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        ctx.shutdown()
-    return 0
+            for sig, h in old.items():
+                signal.signal(sig, h)
+    return status
 
 
 __all__ = [
-    'ENV_VAR', 'RCLPY', 'EMBEDDED', 'CLOCK_TOPIC', 'CLOCK_TYPE', 'TimeNs', 'Parameter',
-    'NodeBase', 'EmbeddedContext', 'run_node', 'runtime_available', 'rclpy_importable',
-    'select_runtime', 'get_default_context', 'reset_default_context', 'expand_topic_name',
+    'RCLPY', 'EMBEDDED', 'CLOCK_TOPIC', 'CLOCK_TYPE', 'TimeNs', 'Parameter',
+    'NodeBase', 'EmbeddedContext', 'run_node', 'rclpy_importable', 'get_default_context', 'reset_default_context', 'expand_topic_name',
     'fully_qualified_name', 'normalize_namespace',
 ]
