@@ -173,7 +173,9 @@ def cmd_topic(args) -> int:
         g.node.create_subscription(cls, args.topic, lambda data: stamps.append(time.monotonic()),
                                    1000, raw=True)
         reports = 0
-        t_win = time.monotonic()
+        while not stamps:      # the first window opens with the first message
+            g.rclpy.spin_once(g.node, timeout_sec=0.1)
+        t_win = stamps[0]
         while args.reports is None or reports < args.reports:
             g.rclpy.spin_once(g.node, timeout_sec=0.01)
             now = time.monotonic()

@@ -169,6 +169,7 @@ class ControllerNode(NodeBase):
         if not pending(self.ros_node, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for):
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
+            self.get_logger().info('compiled code loaded, command writer matched: subscribing to the state')
             self._subscribe()
 
     def _warm_up(self):

@@ -67,6 +67,15 @@ class RecorderNode(NodeBase):
         chunk_size = par('chunk_size', 1 << 20).value
         flush_s = par('flush_interval_s', 1.0).value
         names = par('topics', [t.name for t in T.TOPICS]).value
+        # extra bag metadata (rosbag2 custom_data) as 'key=value' strings, e.g. the run's
+        # case and gains, which biped analyze reports
+        meta = par('metadata', ['vla_biped.source=rclpy']).value
+        bad = [m for m in meta if '=' not in m]
+        if bad:
+            raise ParamError(f"{fqn}: parameter 'metadata' takes 'key=value' strings, got "
+                             f'{bad}', name='metadata')
+        if self.runtime != EMBEDDED:
+            custom_data = dict((m.split('=', 1) for m in meta), **(custom_data or {}))
         unknown = [n for n in names if n not in T.TOPIC_BY_NAME]
         if unknown:
             raise ParamError(f"{fqn}: parameter 'topics' names unknown topic(s) {unknown}; the "

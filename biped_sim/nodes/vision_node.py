@@ -89,6 +89,7 @@ class VisionNode(NodeBase):
         if not pending(self.ros_node, writers, self.wait_for):
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
+            self.get_logger().info('head-pose writers matched: subscribing to the ground truth')
             self._subscribe()
 
     def _announce(self, t: int):
