@@ -204,8 +204,10 @@ def test_bag_state_reproduces_the_summary_quantities(model, run):
     feet = [m.msg for m in by['/gait/footstep']]
     assert len(feet) - 1 == s['steps']
     ys = [f.point.y for f in feet]
-    if len(ys) > 1:
-        assert np.mean(np.diff(ys)) == s['step_length_m']
+    # the footsteps are the plant's support placements, and give the summary's step length
+    # by its rule (mean of the differences; 0.0 without a step)
+    assert ys == [float(y) for y in run['res'].plant.support_positions]
+    assert s['step_length_m'] == (float(np.mean(np.diff(ys))) if len(ys) > 1 else 0.0)
     events = [m.msg for m in by['/gait/events']]
     assert sum(ev.name in ('free_slip', 'support_slip') for ev in events) == s['slip_events']
     end = [ev for ev in events if ev.name == 'run_end']
@@ -315,7 +317,7 @@ def test_silent_controller_timeout_policy(model, tmp_path, policy):
 
 
 SCRIPT = textwrap.dedent('''
-    import dataclasses, sys
+    import dataclasses, sys, time
     from pathlib import Path
     from biped_sim.model import load
     from biped_control.params import control_params
@@ -323,11 +325,18 @@ SCRIPT = textwrap.dedent('''
     from biped_sim.nodes.graph import run_graph
     from biped_sim.nodes.plant_node import PlantNode
 
+    hold = sys.argv[2] == 'hold'
+
     class Marked(PlantNode):
         def _publish_state(self, final=None):
             super()._publish_state(final)
             if self.t_ns == 40_000_000:
                 print('RUNNING', flush=True)
+            if hold and self.t_ns == 100_000_000:
+                # mid-run, chunks written: wait here for the SIGKILL, so the run cannot
+                # finish first however loaded the machine is
+                print('HOLDING', flush=True)
+                time.sleep(3600)
 
     out = Path(sys.argv[1])
     m = load()
@@ -340,18 +349,18 @@ SCRIPT = textwrap.dedent('''
 ''')
 
 
-def _start(tmp_path, name):
+def _start(tmp_path, name, mode='run'):
     out = tmp_path / name
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen([sys.executable, '-c', SCRIPT, str(out)], stdout=subprocess.PIPE,
+    p = subprocess.Popen([sys.executable, '-c', SCRIPT, str(out), mode], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     return p, out
 
 
-def _wait_running(p, timeout=120):
+def _wait_running(p, timeout=120, mark='RUNNING'):
     t0 = time.monotonic()
     for line in p.stdout:
-        if line.strip() == 'RUNNING':
+        if line.strip() == mark:
             return
         assert time.monotonic() - t0 < timeout
     raise AssertionError(f'the run did not start: {p.stderr.read()[-2000:]}')
@@ -361,12 +370,11 @@ def test_ctrl_c_and_sigkill_mid_run(tmp_path):
     """SIGINT: the run stops at the next period, the bag is finished (it opens), the summary
     is written and says so.  SIGKILL: the chunks written so far can still be read."""
     p_int, out_int = _start(tmp_path, 'sigint')
-    p_kill, out_kill = _start(tmp_path, 'sigkill')
+    p_kill, out_kill = _start(tmp_path, 'sigkill', 'hold')
     try:
         _wait_running(p_int)
         p_int.send_signal(signal.SIGINT)
-        _wait_running(p_kill)
-        time.sleep(0.3)
+        _wait_running(p_kill, mark='HOLDING')    # it waits there for the kill
         p_kill.kill()
         rest, err = p_int.communicate(timeout=120)
         assert p_int.returncode == 0, err[-3000:]

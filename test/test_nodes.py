@@ -219,19 +219,29 @@ def test_control_period_zero_order_hold(model):
 
 
 def test_entry_points(monkeypatch, tmp_path):
+    """Each console script is its node module's main(), the thin rclpy main of run_node: a
+    node that cannot start says why and exits 1."""
+    import os
+
+    from biped_sim.ros.runtime import rclpy_importable
+
     text = (ROOT / 'setup.py').read_text()
     for name in ('plant', 'vision', 'controller', 'recorder'):
         assert f"'{name} = biped_sim.nodes.{name}_node:main'" in text
-    monkeypatch.setenv('VLA_BIPED_RUNTIME', 'embedded')
+    if not rclpy_importable():
+        pytest.skip('rclpy is not installed')
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
     monkeypatch.chdir(tmp_path)
     from biped_sim.nodes import controller_node, plant_node, recorder_node, vision_node
 
-    args = ['plant', '--ros-args', '--params-file', str(PARAMS)]
-    assert plant_node.main(args) == 0
-    assert vision_node.main(args) == 0
-    assert controller_node.main(args) == 0
-    assert recorder_node.main(['recorder', '--ros-args', '-p', 'bag_path:=lone_bag']) == 0
-    assert (tmp_path / 'lone_bag' / 'metadata.yaml').is_file()
+    base = ['x', '--ros-args', '--params-file', str(PARAMS)]
+    assert plant_node.main(base + ['-p', 'plant:timeout_policy:=maybe']) == 1
+    assert vision_node.main(base + ['-p', 'vision:mode:=sonar']) == 1
+    assert controller_node.main(base + ['-p', 'controller:head_source:=radar']) == 1
+    (tmp_path / 'taken').mkdir()
+    (tmp_path / 'taken' / 'x.txt').write_text('x')
+    assert recorder_node.main(base + ['-p', 'recorder:bag_path:=taken']) == 1
 
 
 # ---------------------------------------------------------------------- launch file

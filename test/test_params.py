@@ -204,19 +204,24 @@ def test_untypeable_defaults(default):
         P.type_of(default, name='p')
 
 
-@pytest.mark.parametrize('declared, override, ok', [
-    (1.0, '2.0', True), (1.0, '2', False), (1.0, '1e3', True), (1, '2', True),
-    (1, '2.0', False), (True, 'false', True), (True, '1', False), ('s', 'x', True),
-    ('s', '5', False), ('s', '"5"', True), ([1.0], '[1.0, 2.0]', True),
-    ([1.0], '[1, 2]', False), ([1], '[1, 2]', True), (['a'], '[b, c]', True),
-    (['a'], '[1]', False), ([True], '[true, no]', True), (1.0, '[1.0]', False),
+@pytest.mark.parametrize('declared, override, ok, value', [
+    (1.0, '2.0', True, 2.0), (1.0, '2', False, None), (1.0, '1e3', True, 1000.0),
+    (1, '2', True, 2), (1, '2.0', False, None), (True, 'false', True, False),
+    (True, '1', False, None), ('s', 'x', True, 'x'), ('s', '5', False, None),
+    ('s', '"5"', True, '5'), ([1.0], '[1.0, 2.0]', True, [1.0, 2.0]),
+    ([1.0], '[1, 2]', False, None), ([1], '[1, 2]', True, [1, 2]),
+    (['a'], '[b, c]', True, ['b', 'c']), (['a'], '[1]', False, None),
+    ([True], '[true, no]', True, [True, False]), (1.0, '[1.0]', False, None),
 ])
-def test_override_types_are_never_converted(declared, override, ok):
+def test_override_types_are_never_converted(declared, override, ok, value):
     ctx = EmbeddedContext(['--ros-args', '-p', f'p:={override}'])
     node = NodeBase('n', context=ctx)
     if ok:
         p = node.declare_parameter('p', declared)
+        # the override's own value and type, never the default's
         assert p.type_ == P.type_of(declared)
+        assert p.value == value and p.value != declared
+        assert type(p.value) is type(value)
     else:
         with pytest.raises(ParamError) as err:
             node.declare_parameter('p', declared)

@@ -329,7 +329,8 @@ def test_sigkill_keeps_completed_chunks(tmp_path):
     check_prefix(tr.messages, n)
     per_chunk = n // tr.chunks + 1
     assert n - 2 * per_chunk <= len(tr.messages) < n  # only the chunk in progress is lost
-    with pytest.raises(Exception):  # an unfinished bag is not a rosbag2 bag for rosbags
+    # an unfinished bag is not a rosbag2 bag for rosbags: it has no metadata.yaml
+    with pytest.raises(FileNotFoundError, match='Expected metadata file'):
         list(read_bag(bag))
     assert tr.topics['/joint_states'][0] == 'sensor_msgs/msg/JointState'
     # recover_bag turns what survived into a finished bag

@@ -1,4 +1,4 @@
-"""The node API and its embedded runtime (and the rclpy adapter against a stand-in rclpy)."""
+"""The node API and its embedded runtime, and the rclpy adapter on real rclpy (where it imports)."""
 
 import subprocess
 import sys
@@ -50,23 +50,15 @@ def string(text):
 # ----------------------------------------------------------------------- selection
 
 
-def test_select_runtime_env_and_availability(monkeypatch):
-    monkeypatch.setattr(R, 'rclpy_importable', lambda: False)
-    assert R.select_runtime({}) == 'embedded'
-    assert R.select_runtime({'VLA_BIPED_RUNTIME': 'auto'}) == 'embedded'
-    with pytest.raises(RosRuntimeError, match='rclpy cannot be imported'):
-        R.select_runtime({'VLA_BIPED_RUNTIME': 'rclpy'})
-    monkeypatch.setattr(R, 'rclpy_importable', lambda: True)
-    assert R.select_runtime({}) == 'rclpy'
-    assert R.select_runtime({'VLA_BIPED_RUNTIME': 'embedded'}) == 'embedded'
-    assert R.select_runtime({'VLA_BIPED_RUNTIME': 'EMBEDDED'}) == 'embedded'
-    with pytest.raises(RosRuntimeError, match='VLA_BIPED_RUNTIME'):
-        R.select_runtime({'VLA_BIPED_RUNTIME': 'ros1'})
-    assert R.runtime_available('embedded')
+def test_runtime_follows_the_context():
+    ctx = EmbeddedContext()
+    assert NodeBase('n', context=ctx).runtime == 'embedded'
+    with pytest.raises(RosRuntimeError, match='EmbeddedContext'):
+        NodeBase('m', context=ctx, runtime='rclpy')
 
 
 def test_embedded_runtime_never_imports_rclpy(tmp_path):
-    """Even with an importable rclpy on the path, VLA_BIPED_RUNTIME=embedded leaves it alone."""
+    """Even with an importable rclpy on the path, the embedded runtime leaves it alone."""
     fake = tmp_path / 'rclpy'
     fake.mkdir()
     (fake / '__init__.py').write_text("raise RuntimeError('rclpy was imported')\n")
@@ -74,10 +66,9 @@ def test_embedded_runtime_never_imports_rclpy(tmp_path):
         import sys
         from biped_sim.ros import runtime, recorder, params, qos, messages
         from biped_sim.ros.runtime import EmbeddedContext, NodeBase
+        from biped_sim.nodes import graph
         assert runtime.rclpy_importable()            # the fake one is findable
-        assert runtime.select_runtime() == 'embedded'
         ctx = EmbeddedContext()
-        n = NodeBase('n')                            # runtime chosen by the environment
         n2 = NodeBase('m', context=ctx)
         n2.create_publisher('std_msgs/msg/String', 'x', 1).publish(
             messages.make('std_msgs/msg/String', data='a'))
@@ -85,8 +76,7 @@ def test_embedded_runtime_never_imports_rclpy(tmp_path):
         assert 'rclpy' not in sys.modules, 'rclpy imported'
         print('ok')
     """)
-    env = {'PYTHONPATH': f'{tmp_path}:{ROOT}', 'VLA_BIPED_RUNTIME': 'embedded',
-           'PATH': '/usr/bin:/bin'}
+    env = {'PYTHONPATH': f'{tmp_path}:{ROOT}', 'PATH': '/usr/bin:/bin'}
     out = subprocess.run([sys.executable, '-c', script], env=env, capture_output=True,
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -427,228 +417,94 @@ def test_make_fills_defaults_and_converts():
 # ---------------------------------------------------------------------- run_node
 
 
-def test_run_node_embedded():
-    seen = []
+# ------------------------------------------------------------ rclpy adapter (real rclpy)
 
-    class Once(NodeBase):
-        def __init__(self, **kwargs):
-            super().__init__('once', **kwargs)
-            seen.append(self.declare_parameter('x', 1).value)
-            self.create_subscription('std_msgs/msg/String', 's', lambda m: seen.append(m.data))
-            self.create_publisher('std_msgs/msg/String', 's', 1).publish(string('hi'))
-
-    assert run_node(Once, ['prog', '--ros-args', '-p', 'x:=7'], runtime='embedded') == 0
-    assert seen == [7, 'hi']
-
-
-# ------------------------------------------------------- rclpy adapter (stand-in rclpy)
+needs_rclpy = pytest.mark.skipif(not R.rclpy_importable(), reason='rclpy is not installed')
 
 
 @pytest.fixture
-def fake_rclpy(monkeypatch):
-    """A minimal stand-in for the rclpy Jazzy API the adapter uses, recording calls."""
-    calls = []
+def rclpy_ctx(monkeypatch):
+    """A private rclpy context, DDS on loopback in this test run's own domain."""
+    import os
 
-    class ParameterType:
-        BOOL = 'BOOL'
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
+    import rclpy
+    from rclpy.context import Context
 
-    class Parameter:
-        Type = ParameterType
-
-        def __init__(self, name, type_=None, value=None):
-            self.name, self.type_, self.value = name, type_, value
-
-    class InvalidParameterTypeException(Exception):
-        pass
-
-    class ParameterNotDeclaredException(Exception):
-        pass
-
-    class ExternalShutdownException(Exception):
-        pass
-
-    class QoSProfile:
-        def __init__(self, **kw):
-            self.kw = kw
-
-    class Enum:
-        def __init__(self, *names):
-            for n in names:
-                setattr(self, n, n)
-
-    class FakeTime:
-        nanoseconds = 123
-
-    class FakeClock:
-        def now(self):
-            return FakeTime()
-
-    class Endpoint:
-        def __init__(self, topic):
-            self.topic_name = topic
-
-        def publish(self, msg):
-            calls.append(('publish', self.topic_name, msg))
-
-        def get_subscription_count(self):
-            return 0
-
-    class Node:
-        def __init__(self, name, *, context=None, cli_args=None, namespace=None,
-                     parameter_overrides=None):
-            calls.append(('Node', name, namespace, cli_args,
-                          [(p.name, p.type_, p.value) for p in parameter_overrides]))
-            self._name, self._params = name, {}
-
-        def get_name(self):
-            return self._name
-
-        def get_namespace(self):
-            return '/'
-
-        def get_fully_qualified_name(self):
-            return '/' + self._name
-
-        def get_logger(self):
-            return 'logger'
-
-        def create_publisher(self, cls, topic, qos):
-            calls.append(('create_publisher', cls, topic, qos.kw))
-            return Endpoint(topic)
-
-        def create_subscription(self, cls, topic, cb, qos):
-            calls.append(('create_subscription', cls, topic, qos.kw))
-            return Endpoint(topic)
-
-        def declare_parameter(self, name, value):
-            if name == 'bad':
-                raise InvalidParameterTypeException('wrong type')
-            self._params[name] = Parameter(name, value=value)
-            return self._params[name]
-
-        def get_parameter(self, name):
-            if name not in self._params:
-                raise ParameterNotDeclaredException(name)
-            return self._params[name]
-
-        def has_parameter(self, name):
-            return name in self._params
-
-        def get_clock(self):
-            return FakeClock()
-
-        def destroy_node(self):
-            calls.append(('destroy_node',))
-
-    rclpy = types.ModuleType('rclpy')
-    rclpy.init = lambda args=None: calls.append(('init', args))
-    rclpy.try_shutdown = lambda: calls.append(('try_shutdown',))
-    mods = {
-        'rclpy': rclpy,
-        'rclpy.node': types.ModuleType('rclpy.node'),
-        'rclpy.parameter': types.ModuleType('rclpy.parameter'),
-        'rclpy.exceptions': types.ModuleType('rclpy.exceptions'),
-        'rclpy.executors': types.ModuleType('rclpy.executors'),
-        'rclpy.qos': types.ModuleType('rclpy.qos'),
-        'rosidl_runtime_py': types.ModuleType('rosidl_runtime_py'),
-        'rosidl_runtime_py.utilities': types.ModuleType('rosidl_runtime_py.utilities'),
-    }
-    mods['rclpy.node'].Node = Node
-    mods['rclpy.parameter'].Parameter = Parameter
-    mods['rclpy.exceptions'].InvalidParameterTypeException = InvalidParameterTypeException
-    mods['rclpy.exceptions'].ParameterNotDeclaredException = ParameterNotDeclaredException
-    mods['rclpy.executors'].ExternalShutdownException = ExternalShutdownException
-    q = mods['rclpy.qos']
-    q.QoSProfile = QoSProfile
-    q.HistoryPolicy = Enum('KEEP_LAST', 'KEEP_ALL')
-    q.ReliabilityPolicy = Enum('RELIABLE', 'BEST_EFFORT')
-    q.DurabilityPolicy = Enum('VOLATILE', 'TRANSIENT_LOCAL')
-    mods['rosidl_runtime_py.utilities'].get_message = lambda name: ('msgclass', name)
-    for k, v in mods.items():
-        monkeypatch.setitem(sys.modules, k, v)
-    ns = types.SimpleNamespace(calls=calls, ExternalShutdownException=ExternalShutdownException,
-                               rclpy=rclpy)
-    return ns
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
 
 
-def test_rclpy_adapter_maps_calls(fake_rclpy):
-    calls = fake_rclpy.calls
-    n = NodeBase('ctl', runtime='rclpy', args=['--ros-args', '-p', 'a:=1'],
+@needs_rclpy
+def test_rclpy_adapter_on_a_real_node(rclpy_ctx):
+    n = NodeBase('ctl', context=rclpy_ctx, args=['--ros-args', '-p', 'a:=1'],
                  parameter_overrides={'gain': np.float64(2.0)})
     assert n.runtime == 'rclpy' and n.context is None and n.ros_node is not None
-    assert calls[0] == ('Node', 'ctl', None, ['--ros-args', '-p', 'a:=1'],
-                        [('gain', None, 2.0), ('use_sim_time', 'BOOL', True)])
+    assert n.get_fully_qualified_name() == '/ctl'
+    assert n.ros_node.get_parameter('use_sim_time').value is True
     pub = n.create_publisher('sensor_msgs/JointState', 'joint_states', 5)
-    assert calls[-1] == ('create_publisher', ('msgclass', 'sensor_msgs/msg/JointState'),
-                         'joint_states', {'history': 'KEEP_LAST', 'depth': 5,
-                                          'reliability': 'RELIABLE', 'durability': 'VOLATILE'})
     assert pub.msg_type == 'sensor_msgs/msg/JointState' and pub.qos_depth == 5
-    pub.publish('m')
-    assert calls[-1] == ('publish', 'joint_states', 'm')
-    n.create_subscription('std_msgs/msg/String', 'x', print,
-                          QosProfile(depth=1, reliability='best_effort'))
-    assert calls[-1][3]['reliability'] == 'BEST_EFFORT'
+    info = n.ros_node.get_publishers_info_by_topic('/joint_states')
+    # (discovery carries no depth: the publisher's own profile does)
+    assert len(info) == 1 and info[0].qos_profile.reliability.name == 'RELIABLE'
+    assert pub._pub.qos_profile.depth == 5
+    assert info[0].topic_type == 'sensor_msgs/msg/JointState'
+    sub = n.create_subscription('std_msgs/msg/String', 'x', print,
+                                QosProfile(depth=1, reliability='best_effort'))
+    (si,) = n.ros_node.get_subscriptions_info_by_topic('/x')
+    assert si.qos_profile.reliability.name == 'BEST_EFFORT' and sub.get_publisher_count() == 0
+    assert n.declare_parameter('a', 5).value == 1             # the -p rule wins
+    assert n.declare_parameter('gain', 1.0).value == 2.0      # the override wins
     p = n.declare_parameter('weights', np.array([1.0, 2.0]))
     assert (p.value, p.type_) == ([1.0, 2.0], 'double_array')
-    assert n.get_parameter('weights').value == [1.0, 2.0]
-    with pytest.raises(ParamError, match="'bad'"):
-        n.declare_parameter('bad', 1.0)
+    with pytest.raises(ParamError, match="'a'"):
+        NodeBase('ctl2', context=rclpy_ctx, args=['--ros-args', '-p', 'a:=x']) \
+            .declare_parameter('a', 1)
     with pytest.raises(ParamError, match='not declared'):
         n.get_parameter('zzz')
-    assert n.get_clock().now() == 123
+    assert n.get_clock().now() == 0                             # sim time before /clock
+    with pytest.raises(RosRuntimeError, match='raw'):
+        NodeBase('e', context=EmbeddedContext()).create_subscription(
+            'std_msgs/msg/String', 'x', print, raw=True)
     n.destroy_node()
-    assert calls[-1] == ('destroy_node',)
+    n.destroy_node()                                            # idempotent
 
 
-@pytest.mark.parametrize('stop', [KeyboardInterrupt, 'external'])
-def test_run_node_rclpy_main(fake_rclpy, stop):
-    exc = fake_rclpy.ExternalShutdownException if stop == 'external' else stop
+@needs_rclpy
+def test_run_node_reports_a_bad_parameter(monkeypatch, capsys):
+    import os
 
-    def spin(node):
-        fake_rclpy.calls.append(('spin', node is not None))
-        raise exc()
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
+    from biped_sim.nodes.plant_node import PlantNode
 
-    fake_rclpy.rclpy.spin = spin
-
-    class N(NodeBase):
-        def __init__(self, **kwargs):
-            super().__init__('n', **kwargs)
-
-    assert run_node(N, ['x', '--ros-args'], runtime='rclpy') == 0
-    names = [c[0] for c in fake_rclpy.calls]
-    assert names == ['init', 'Node', 'spin', 'destroy_node', 'try_shutdown']
-    assert fake_rclpy.calls[0] == ('init', ['x', '--ros-args'])
+    assert run_node(PlantNode, ['plant', '--ros-args', '-p', 'duration_s:=-1.0']) == 1
+    err = capsys.readouterr().err
+    assert "parameter 'duration_s' must be positive, got -1.0" in err
 
 
-def test_make_on_rclpy_takes_instances_and_dicts(monkeypatch):
-    """rclpy path of make(): set_message_fields for plain values, message instances set
-    directly (set_message_fields only takes dicts for nested messages)."""
-    plain_calls = []
+@needs_rclpy
+def test_make_on_rclpy_takes_instances_and_dicts():
+    """The rclpy path of make(): nested dicts, message instances (also in sequences), and a
+    missing message package named."""
+    from diagnostic_msgs.msg import KeyValue
 
-    class FakeMsg:
-        @classmethod
-        def get_fields_and_field_types(cls):
-            return {}
-
-        def __init__(self):
-            self.header = types.SimpleNamespace()
-
-    utilities = types.ModuleType('rosidl_runtime_py.utilities')
-    utilities.get_message = lambda name: FakeMsg
-    set_message = types.ModuleType('rosidl_runtime_py.set_message')
-
-    def set_message_fields(msg, values):
-        plain_calls.append(dict(values))
-        for k, v in values.items():
-            setattr(msg, k, v)
-
-    set_message.set_message_fields = set_message_fields
-    monkeypatch.setitem(sys.modules, 'rosidl_runtime_py', types.ModuleType('rosidl_runtime_py'))
-    monkeypatch.setitem(sys.modules, 'rosidl_runtime_py.utilities', utilities)
-    monkeypatch.setitem(sys.modules, 'rosidl_runtime_py.set_message', set_message)
-    stamp, t1, t2 = FakeMsg(), FakeMsg(), FakeMsg()
-    msg = M.make('tf2_msgs/TFMessage', 'rclpy', transforms=[t1, t2],
-                 header={'stamp': stamp, 'frame_id': 'w'}, data=[1.0])
-    assert msg.transforms == [t1, t2] and msg.header.stamp is stamp
-    assert msg.header.frame_id == 'w' and msg.data == [1.0]
-    assert plain_calls == [{'frame_id': 'w'}, {'data': [1.0]}]
+    kv = KeyValue(key='k', value='v')
+    msg = M.make('diagnostic_msgs/DiagnosticStatus', 'rclpy', name='x',
+                 values=[kv, KeyValue(key='a', value='b')])
+    assert msg.values[0] is kv and msg.name == 'x'
+    msg = M.make('diagnostic_msgs/DiagnosticStatus', 'rclpy',
+                 values=[{'key': 'k', 'value': 'v'}])
+    assert type(msg.values[0]) is KeyValue and msg.values[0].value == 'v'
+    js = M.make('sensor_msgs/msg/JointState', 'rclpy', name=['a'], position=[0.5],
+                header={'stamp': {'sec': 1, 'nanosec': 2}, 'frame_id': 'w'})
+    assert (js.header.stamp.nanosec, js.header.frame_id, list(js.position)) == (2, 'w', [0.5])
+    with pytest.raises(MessageError, match="unknown field 'nope'"):
+        M.make('std_msgs/msg/String', 'rclpy', nope=1)
+    with pytest.raises(MessageError, match="package 'tf2_msgs' is not installed"):
+        M.make('tf2_msgs/msg/TFMessage', 'rclpy')
+    assert M.rclpy_available('std_msgs/msg/String')
+    assert not M.rclpy_available('tf2_msgs/msg/TFMessage')
