@@ -37,9 +37,11 @@ NODE_ROLES: Dict[str, str] = {
               '`camera` a simulated head camera + model-based pose estimator (biped_vision)',
     'controller': 'Visual Lifting + feedforward (biped_control.compiled.combined_torque_k)',
     'robot_state_publisher': 'link transforms from /joint_states and the URDF (the ROS 2 package '
-                             'on rclpy; an embedded stand-in in biped_sim.nodes.graph)',
-    'recorder': 'rosbag2 MCAP bag of every topic below (BagRecorder; `ros2 bag record -s mcap` '
-                'in the launch file)',
+                             'in the launch file; an embedded stand-in in biped_sim.nodes.graph; '
+                             'without tf2_msgs, as on the PyPI wheels, the recorder derives its '
+                             'messages)',
+    'recorder': 'rosbag2 MCAP bag of every topic below (BagRecorder; raw reliable KEEP_ALL '
+                'subscriptions on rclpy; `ros2 bag record -s mcap` in the launch file)',
 }
 
 #: The 16 anatomical joints of /joint_states and /effort_controller/commands, in order
@@ -266,11 +268,27 @@ def markdown() -> str:
     out = ['# Topics of the node graph', '',
            '<!-- Generated from biped_sim/nodes/topics.py by '
            '`python -m biped_sim.nodes.topics > docs/topics.md`; do not edit by hand. -->', '',
-           'The same graph runs on rclpy (`ros2 launch vla_biped walk.launch.py`) and, where '
-           'ROS 2 is not installed, on the embedded runtime (`biped walk`, '
-           '`biped_sim.nodes.graph.run_graph`). All stamps and bag log times are simulated '
-           'time. Rates assume the paper\'s sampling time T = 0.2 ms (5 kHz); decimations are '
-           'plant parameters (config/params.yaml).', '',
+           'The same node classes run as separate rclpy processes (`biped launch`, `ros2 run '
+           'vla_biped <node>`, `ros2 launch vla_biped walk.launch.py`) and in one process on '
+           'the embedded lockstep runtime (`biped walk`, `biped_sim.nodes.graph.run_graph`), '
+           'which writes the same bag (topics, types, log times, decoded messages). All stamps '
+           'and bag log times are simulated time in integer ns. Rates assume the paper\'s '
+           'sampling time T = 0.2 ms (5 kHz); decimations are plant parameters '
+           '(config/params.yaml).', '',
+           '## Rates: what is on the critical path', '',
+           'Per sampling period the lockstep waits for: the plant\'s state (`/joint_states` '
+           'and `/support/joint_states`, plus `/head_pose/ground_truth` -> vision -> '
+           '`/head_pose` with `head_source: vision`) and the controller\'s one command. '
+           '`/clock` goes out every period too (the recorder times every message by it). '
+           'Everything else is decimated (`/tf` 100 Hz, `/contact/*` 500 Hz, `/energy` 100 Hz) '
+           'or sent on change / per event. With ideal vision `head_source: state` takes the '
+           'vision hop off the critical path (the measurement equals the state\'s head point, '
+           'so the torques are the same).', '',
+           f'QoS: every writer of a volatile topic keeps the last {WRITER_DEPTH} samples '
+           '(`topics.writer_qos`), so a reliable reader that falls behind (the recorder, on '
+           'loaded cores) has 0.2 s of slack before a sample could be overwritten unacknowledged; '
+           'the recorder subscribes reliable KEEP_ALL. The QoS column is what subscribers ask '
+           'and what the bag records as offered.', '',
            '## Nodes', '', '| node | role |', '|---|---|']
     for n in NODES:
         out.append(f'| `{n}` | {NODE_ROLES[n]} |')
@@ -311,6 +329,23 @@ def markdown() -> str:
             '* Float64MultiArray has no stamp: a command that arrives after its period timed '
             'out would be taken for the next period (rclpy only; every timeout is reported, '
             'so such a run is flagged).',
+            '',
+            '## Start handshake (rclpy)', '',
+            '* The controller loads its compiled code, then waits until its command writer is '
+            'matched by the plant and the recorder, and only then subscribes to the state; '
+            'the vision node likewise for `/head_pose` and `/head_pose/status`. The plant loads '
+            'its compiled code and starts t = 0 only when each of its writers is matched by '
+            'every subscriber of its topic among `wait_for` (default controller, vision, '
+            'recorder; `[none]`: do not wait) and by every subscription the graph shows on it '
+            '(after `startup_timeout_s` it starts anyway, with a warning naming what is '
+            'missing). So the first period is as deterministic as the rest and the recorder '
+            'misses nothing.',
+            '* The recorder writes each message at the sim time of its publication: the stamp '
+            'of the last `/clock` the plant published before it (DDS source timestamps; the '
+            'plant publishes `/clock` first each period and waits for the command). On SIGINT / '
+            'SIGTERM it takes what is still in flight (until 0.3 s without a message), then '
+            'finishes the bag; the plant, interrupted, publishes `run_end interrupted` and the '
+            'final `/energy` and waits until its readers acknowledged them.',
             '',
             '## Reproducing the walk summary from the bag', '',
             'Everything `biped_control.summary.summarize` uses is recorded at full rate or as '
