@@ -9,6 +9,9 @@ STAMP  := $(VENV)/.installed
 # applies them inside pip's isolated build environment (setuptools, wheel).
 PIP    := PIP_CONSTRAINT=$(CURDIR)/constraints.txt PIP_DISABLE_PIP_VERSION_CHECK=1 $(BIN)/python -m pip
 
+# DDS traffic of every node, test and benchmark stays on this machine
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
 .PHONY: venv run test bench clean
 
 venv: $(STAMP)

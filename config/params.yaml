@@ -9,6 +9,8 @@
     use_sim_time: true
     config: ''                 # model file ('' = the package's config/model.yaml)
     control_period: 0.0002     # [s] controller period, a multiple of the sampling time (ZOH)
+    wait_for: [controller, vision, recorder]  # rclpy start handshake: subscribers to wait for ([none]: none)
+    startup_timeout_s: 30.0    # [s] rclpy: start (plant) / subscribe (controller, vision) anyway after this
 
 plant:
   ros__parameters:
@@ -16,7 +18,6 @@ plant:
     command_timeout_s: 1.0     # [s] wall clock to wait for a command at a control instant
     timeout_policy: zero       # zero | hold: torque applied when the command is late
     max_missed_commands: 10    # consecutive timeouts that end the run (controller lost)
-    startup_timeout_s: 30.0    # [s] rclpy: wait this long for controller and vision at t = 0
     tf_decimation: 50          # /tf every 50 periods (100 Hz)
     contact_decimation: 10     # /contact/* every 10 periods (500 Hz)
     energy_decimation: 50      # /energy every 50 periods (100 Hz), and at the end
@@ -48,3 +49,7 @@ recorder:
     compression: zstd          # per MCAP chunk: zstd | lz4 | none
     chunk_size: 1048576        # [bytes] a SIGKILL loses at most one chunk
     flush_interval_s: 1.0      # [s] simulated: end a chunk at least this often
+    derive_tf: auto            # rclpy: derive /tf, /tf_static, /robot_description where tf2_msgs is missing (auto | true | false)
+    tf_decimation: 50          # derived /tf: as the plant's tf_decimation
+    publish_frequency: 100.0   # derived /tf: as robot_state_publisher's publish_frequency
+    metadata: ['vla_biped.source=rclpy']  # rclpy: extra bag custom_data, 'key=value'

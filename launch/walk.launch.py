@@ -36,15 +36,18 @@ def generate_launch_description():
     case = LaunchConfiguration('case')
     bag = LaunchConfiguration('bag')
     sim_time = {'use_sim_time': True}
+    # the start handshake cannot wait for rosbag2's recorder (it is not the recorder node);
+    # `ros2 bag record` is started first and subscribes while the nodes load
+    no_recorder = {'wait_for': ['controller', 'vision']}
 
     plant = Node(package=PACKAGE, executable='plant', name='plant', output='screen',
-                 parameters=[params_file, sim_time,
+                 parameters=[params_file, sim_time, no_recorder,
                              {'duration_s': ParameterValue(duration, value_type=float)}])
     vision = Node(package=PACKAGE, executable='vision', name='vision', output='screen',
-                  parameters=[params_file, sim_time])
+                  parameters=[params_file, sim_time, no_recorder])
     controller = Node(package=PACKAGE, executable='controller', name='controller',
                       output='screen',
-                      parameters=[params_file, sim_time,
+                      parameters=[params_file, sim_time, no_recorder,
                                   {'case': ParameterValue(case, value_type=int)}])
     robot_state_publisher = Node(
         package='robot_state_publisher', executable='robot_state_publisher',

@@ -232,8 +232,8 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
         env = dds_env()
         biped = [sys.executable, '-m', 'biped_sim']
         cmds = {'hz': ['topic', 'hz', '/joint_states', '-n', '2', '-w', '1'],
-                'nodes': ['node', 'list'], 'info': ['topic', 'info', '/joint_states'],
-                'list': ['topic', 'list', '-t']}
+                'nodes': ['node', 'list', '--discovery', '3'], 'info': ['topic', 'info', '/joint_states'],
+                'list': ['topic', 'list', '-t', '--discovery', '3']}
         procs = {k: subprocess.Popen(biped + v, env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
                  for k, v in cmds.items()}
@@ -255,7 +255,7 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
     assert '/joint_states [sensor_msgs/msg/JointState]' in got['list'][0]
 
     status, lines = result['out']
-    assert status == 130, '\n'.join(f'[{n}] {l}' for n, l in lines[-20:])
+    assert status == 130, '\n'.join(f'[{n}] {l}' for n, l in lines[-60:])
     assert any('run ended (interrupted)' in line for n, line in lines if n == 'plant')
     real = read(tmp_path / 'bag')
     ev = [m for _, m in real['/gait/events']]

@@ -36,6 +36,7 @@ plant) and ``head_source`` (``vision``, or ``state`` to ignore the measurement).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Dict, Optional
 
@@ -144,6 +145,7 @@ class ControllerNode(NodeBase):
         self.commands = 0
         self.vision_corrections = 0
         self.wait_for = wait_for_parameter(self)
+        self._gate_timeout = self.declare_parameter('startup_timeout_s', 30.0).value
         self.wire = Wire(self.runtime)
         cmd = T.topic(T.COMMAND_TOPIC)
         self._pub = self.create_publisher(cmd.type, cmd.name, T.writer_qos(cmd))
@@ -152,6 +154,7 @@ class ControllerNode(NodeBase):
             # the start handshake (biped_sim.nodes.handshake): compiled code loaded and the
             # command writer matched before the plant can see this node subscribed
             self._warm_up()
+            self._gate_t0 = time.monotonic()
             self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
         else:
             self._subscribe()
@@ -166,7 +169,12 @@ class ControllerNode(NodeBase):
         self.subscribed = True
 
     def _on_gate(self):
-        if not pending(self.ros_node, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for):
+        waiting = pending(self.ros_node, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for)
+        if waiting and time.monotonic() - self._gate_t0 > self._gate_timeout:
+            self.get_logger().warning(f'subscribing after {self._gate_timeout:g} s without a '
+                                      'complete graph: ' + '; '.join(waiting))
+            waiting = []
+        if not waiting:
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
             self.get_logger().info('compiled code loaded, command writer matched: subscribing to the state')

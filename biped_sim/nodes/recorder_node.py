@@ -93,15 +93,17 @@ class RecorderNode(NodeBase):
         self.path = self.bag.path
         self._tap = None
         self.derive = None
+        derive = par('derive_tf', 'auto').value
+        if derive not in ('auto', 'true', 'false'):
+            raise ParamError(f"{fqn}: parameter 'derive_tf' must be auto, true or false, got "
+                             f'{derive!r}', name='derive_tf')
+        tf_dec = par('tf_decimation', 50).value
+        rsp_hz = par('publish_frequency', 100.0).value
         if self.runtime == EMBEDDED:
             # the bag's own tap: one call per message, straight into the chunk in progress
             self._tap_fn = self.bag.make_tap(SERIALIZERS)
             self._tap = self.context.add_tap(self._tap_fn, topics=list(self.topics))
             return
-        derive = par('derive_tf', 'auto').value
-        if derive not in ('auto', 'true', 'false'):
-            raise ParamError(f"{fqn}: parameter 'derive_tf' must be auto, true or false, got "
-                             f'{derive!r}', name='derive_tf')
         from biped_sim.ros import messages as M
 
         if derive == 'true' or (derive == 'auto'
@@ -109,9 +111,7 @@ class RecorderNode(NodeBase):
             from .plant_node import model_for
 
             model = model_for(par('config', '').value)
-            self.derive = TfDerivation(
-                model, tf_decimation=par('tf_decimation', 50).value,
-                publish_frequency=par('publish_frequency', 100.0).value)
+            self.derive = TfDerivation(model, tf_decimation=tf_dec, publish_frequency=rsp_hz)
             self.get_logger().warning(
                 'tf2_msgs is not installed: /tf, /tf_static and /robot_description are '
                 'derived from the recorded state (as the plant and robot_state_publisher '

@@ -18,6 +18,8 @@ statistics (``summary.json`` ``vision``).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from biped_sim.ros import ParamError
@@ -66,9 +68,11 @@ class VisionNode(NodeBase):
         self._status = self.create_publisher(st.type, st.name, T.writer_qos(st))
         self.frames = 0
         self.wait_for = wait_for_parameter(self)
+        self._gate_timeout = self.declare_parameter('startup_timeout_s', 30.0).value
         if self.runtime == RCLPY:
             # start handshake (biped_sim.nodes.handshake): subscribe to the plant only once
             # this node's writers are matched
+            self._gate_t0 = time.monotonic()
             self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
         else:
             self._subscribe()
@@ -86,7 +90,12 @@ class VisionNode(NodeBase):
 
     def _on_gate(self):
         writers = {'/head_pose': self._pub._pub, '/head_pose/status': self._status._pub}
-        if not pending(self.ros_node, writers, self.wait_for):
+        waiting = pending(self.ros_node, writers, self.wait_for)
+        if waiting and time.monotonic() - self._gate_t0 > self._gate_timeout:
+            self.get_logger().warning(f'subscribing after {self._gate_timeout:g} s without a '
+                                      'complete graph: ' + '; '.join(waiting))
+            waiting = []
+        if not waiting:
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
             self.get_logger().info('head-pose writers matched: subscribing to the ground truth')

@@ -868,13 +868,18 @@ def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
     except BipedSimError as exc:
         print(f'[{node_cls.__name__}] error: {exc}', file=sys.stderr, flush=True)
         status = 1
+    except Exception:      # a bug: say where, and still finish (a recorder's bag)
+        import traceback
+
+        traceback.print_exc()
+        status = 1
     finally:
         try:
             if node is not None:
                 drain = getattr(node, 'drain', None)
                 if drain is not None:
                     drain()
-                status = int(getattr(node, 'exit_status', 0) or 0)
+                status = status or int(getattr(node, 'exit_status', 0) or 0)
         except KeyboardInterrupt:   # a second Ctrl-C: finish the bag now
             pass
         finally:
