@@ -55,12 +55,17 @@ def custom_data(spec, params):
             'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d)}
 
 
-def launch_run(out: Path, spec, params, *, extra=(), on_line=None):
-    """The four processes for ``spec``; returns (exit status, output lines)."""
+def launch_run(out: Path, spec, params, *, extra=(), on_line=None, late_recorder=False):
+    """The four processes for ``spec``; returns (exit status, output lines).
+    ``late_recorder``: the recorder starts only once the plant has reported from its
+    constructor, so that the run is lossless only if the start handshake waits for it."""
     lines = []
+    holder = {}
 
     def seen(node, line):
         lines.append((node, line))
+        if late_recorder and node == 'plant' and 'recorder' not in holder['launch'].procs:
+            holder['launch'].start(['recorder'])
         if on_line is not None:
             on_line(node, line)
     meta = '[' + ', '.join(f'"{k}={v}"' for k, v in custom_data(spec, params).items()) + ']'
@@ -69,7 +74,9 @@ def launch_run(out: Path, spec, params, *, extra=(), on_line=None):
                     node_args={'plant': ['-p', f'plant:duration_s:={spec.duration_s!r}', *extra],
                                'recorder': ['-p', f'recorder:bag_path:={out / "bag"}',
                                             '-p', f'recorder:metadata:={meta}']})
-    return launch.run(), lines
+    holder['launch'] = launch
+    first = ['vision', 'controller', 'plant'] if late_recorder else None
+    return launch.run(first), lines
 
 
 def read(bag):
@@ -102,7 +109,8 @@ def dds(model, tmp_path_factory):
     ref_summary, ref = walk_graph(spec, cfg=model.config, out_dir=out / 'ref', keep_torques=True,
                                   handle_signals=False)
     t0 = time.monotonic()
-    status, lines = launch_run(out, spec, params)
+    # the recorder last: nothing may be lost all the same (the start handshake)
+    status, lines = launch_run(out, spec, params, late_recorder=True)
     return {'status': status, 'lines': lines, 'bag': out / 'bag', 'ref': ref,
             'ref_summary': ref_summary, 'spec': spec, 'params': params, 'out': out,
             'wall': time.monotonic() - t0, 'real': read(out / 'bag'), 'refmsgs': read(ref.bag)}

@@ -82,8 +82,11 @@ class Launch:
                 print(f'[{node:<{width}}] {line}', file=self.out, flush=True)
         stream.close()
 
-    def start(self):
-        for node in self.nodes:
+    def start(self, nodes: Optional[Sequence[str]] = None):
+        """Start ``nodes`` (default: every node of this launch not started yet)."""
+        for node in (self.nodes if nodes is None else nodes):
+            if node in self.procs:
+                continue
             cmd = node_command(node, self.params_file,
                                self.ros_args + list(self.node_args.get(node, ())))
             # own session: a terminal's Ctrl-C reaches the launcher only, which stops the
@@ -128,7 +131,7 @@ class Launch:
         while True:
             if plant is not None and plant.poll() is not None:
                 break
-            failed = [n for n, p in self.procs.items() if p.poll() not in (None, 0)]
+            failed = [n for n, p in list(self.procs.items()) if p.poll() not in (None, 0)]
             if failed:
                 break
             if timeout_s is not None and time.monotonic() - t0 > timeout_s:
@@ -136,16 +139,17 @@ class Launch:
             time.sleep(0.05)
         return self.stop()
 
-    def run(self) -> int:
-        """Start, wait for the plant (Ctrl-C / SIGTERM stop it early), stop the rest; the
-        plant's exit status (1 where another node failed first)."""
+    def run(self, first: Optional[Sequence[str]] = None) -> int:
+        """Start (``first``: only these; the caller starts the others later with
+        :meth:`start`), wait for the plant (Ctrl-C / SIGTERM stop it early), stop the rest;
+        the plant's exit status (1 where another node failed first)."""
         def term(signum, frame):
             raise KeyboardInterrupt
 
         old = signal.signal(signal.SIGTERM, term) \
             if threading.current_thread() is threading.main_thread() else None
         try:
-            self.start()
+            self.start(first)
             try:
                 codes = self.wait()
             except KeyboardInterrupt:
