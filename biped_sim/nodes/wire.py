@@ -7,8 +7,9 @@ run.  This module gives
 
 * :class:`Wire`: builders of the handful of message types the nodes use.  Embedded
   runtime: the ``rosbags`` Jazzy typestore dataclasses built directly (every field given,
-  float arrays as float64 ``numpy`` arrays -- what ``make`` would produce); rclpy: the real
-  message classes through ``messages.make(..., 'rclpy')``;
+  float arrays as float64 ``numpy`` arrays -- what ``make`` would produce); rclpy: the
+  generated message classes built with keyword arguments (float sequences as
+  ``array('d')``, which their setters take without a per-element check);
 * :data:`SERIALIZERS`: CDR (little endian, XCDR1, as rosbag2 stores it) of those types,
   byte-identical to ``typestore().serialize_cdr`` (checked in the tests, also on random
   messages: ``test/test_cdr_fast.py``), used by the recorder node; any other type falls
@@ -167,9 +168,6 @@ class Wire:
             self._TF = c('tf2_msgs/msg/TFMessage', RCLPY) if self.has_tf else None
 
     # -- helpers -----------------------------------------------------------------------
-    def _make(self, type_name, **fields):
-        return M.make(type_name, self.runtime, **fields)
-
     def time(self, ns: int):
         if self.runtime == EMBEDDED:
             # shared like the headers: the messages of one instant carry one Time object
@@ -215,11 +213,6 @@ class Wire:
             self._hcache[frame_id] = (ns, h)
             return h
         return self._Header(stamp=self.time(ns), frame_id=frame_id)
-
-    @staticmethod
-    def _hdict(ns, frame_id):
-        sec, nsec = _split_ns(ns)
-        return {'stamp': {'sec': sec, 'nanosec': nsec}, 'frame_id': frame_id}
 
     # -- messages ----------------------------------------------------------------------
     def clock(self, ns: int):
@@ -336,19 +329,6 @@ def _darray(a) -> array.array:
     out = array.array('d')
     out.frombytes(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return out
-
-
-def _xyz(v):
-    return {'x': float(v[0]), 'y': float(v[1]), 'z': float(v[2])}
-
-
-def _pose_dict(p, q):
-    return {'position': _xyz(p),
-            'orientation': {'x': float(q[0]), 'y': float(q[1]), 'z': float(q[2]),
-                            'w': float(q[3])}}
-
-
-# ------------------------------------------------------------------------- rotations
 
 
 def quat_from_matrix(R) -> tuple:
