@@ -3,7 +3,8 @@
 * :func:`pingpong_real_time_factor`: bare rclpy, two processes: one ``JointState`` (16
   joints) out, one ``Float64MultiArray`` (16 efforts) back per sampling period of 0.2 ms --
   the least a lockstep plant/controller pair over DDS can do per period; simulated seconds
-  (rounds x 0.2 ms) per wall second;
+  (rounds x 0.2 ms) per wall second; with the executor the nodes use
+  (:func:`biped_sim.ros.runtime.make_executor`), so the ratio compares like with like;
 * :func:`graph_real_time_factor`: the four node processes (``biped launch``), the plant's
   own figure for the run (simulated time over the wall time from t = 0 to the end, start-up
   and handshake not included).
@@ -24,11 +25,13 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from biped_sim.ros.runtime import make_executor
+
 PERIOD_S = 2e-4
 _NJ = 16
 
 
-def _pong(rounds: int) -> int:
+def _pong(rounds: int, events: bool = True) -> int:
     import rclpy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -45,17 +48,21 @@ def _pong(rounds: int) -> int:
         n[0] += 1
 
     node.create_subscription(JointState, '/bench/state', on_state, 10)
+    ex = make_executor(events=events)
+    ex.add_node(node)
     try:
         while rclpy.ok() and n[0] < rounds:
-            rclpy.spin_once(node, timeout_sec=1.0)
+            ex.spin_once(timeout_sec=1.0)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None) -> float:
-    """Simulated seconds per wall second of the bare JointState/Float64MultiArray lockstep."""
+def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
+                              events: bool = True) -> float:
+    """Simulated seconds per wall second of the bare JointState/Float64MultiArray lockstep
+    (``events``: with the nodes' executor, else rclpy's SingleThreadedExecutor)."""
     import array
 
     import rclpy
@@ -67,7 +74,8 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None) ->
     env = ros_env(env)
     warm = 50
     pong = subprocess.Popen([sys.executable, '-m', 'biped_sim.nodes.dds_bench', 'pong',
-                             str(rounds + warm)], env=env, stdin=subprocess.DEVNULL)
+                             str(rounds + warm), str(int(events))], env=env,
+                            stdin=subprocess.DEVNULL)
     os.environ.update({k: v for k, v in env.items() if k.startswith('ROS_')})
     rclpy.init()
     node = rclpy.create_node('bench_ping')
@@ -76,9 +84,11 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None) ->
         got = [0]
         node.create_subscription(Float64MultiArray, '/bench/command',
                                  lambda m: got.__setitem__(0, got[0] + 1), 10)
+        ex = make_executor(events=events)
+        ex.add_node(node)
         t0 = time.monotonic()
         while pub.get_subscription_count() < 1 or node.count_publishers('/bench/command') < 1:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            ex.spin_once(timeout_sec=0.05)
             if time.monotonic() - t0 > 60:
                 raise RuntimeError('bench pong did not connect within 60 s')
         time.sleep(0.2)   # let the reverse direction match too
@@ -94,7 +104,7 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None) ->
             want = got[0] + 1
             pub.publish(m)
             while got[0] < want:
-                rclpy.spin_once(node, timeout_sec=1.0)
+                ex.spin_once(timeout_sec=1.0)
 
         for k in range(warm):
             one(k)
@@ -144,14 +154,16 @@ def dds_bench(quick: bool = False) -> dict:
     rounds = 1000 if quick else 5000
     dur = 0.2 if quick else 1.0
     ping = pingpong_real_time_factor(rounds)
+    ping_st = pingpong_real_time_factor(rounds, events=False)
     graph = graph_real_time_factor(dur)
     return {'dds_pingpong_real_time_factor': round(ping, 4),
+            'dds_pingpong_single_threaded_real_time_factor': round(ping_st, 4),
             'dds_graph_real_time_factor': round(graph, 4),
             'dds_graph_over_pingpong': round(graph / ping, 3) if ping > 0 else None,
             'dds_graph_duration_s': dur, 'dds_pingpong_rounds': rounds}
 
 
 if __name__ == '__main__':   # pragma: no cover - the pong process
-    if len(sys.argv) == 3 and sys.argv[1] == 'pong':
-        raise SystemExit(_pong(int(sys.argv[2])))
-    raise SystemExit('usage: python -m biped_sim.nodes.dds_bench pong ROUNDS')
+    if len(sys.argv) == 4 and sys.argv[1] == 'pong':
+        raise SystemExit(_pong(int(sys.argv[2]), bool(int(sys.argv[3]))))
+    raise SystemExit('usage: python -m biped_sim.nodes.dds_bench pong ROUNDS EVENTS(0|1)')

@@ -57,6 +57,9 @@ DERIVED = ('/tf', '/tf_static', '/robot_description')
 class RecorderNode(NodeBase):
     """The recorder node (see the module doc).  ``custom_data``: extra bag metadata."""
 
+    #: run_node: rclpy 7.1.6's EventsExecutor fails on raw subscriptions with message info
+    events_executor = False
+
     def __init__(self, *, node_name: str = 'recorder', custom_data: Optional[dict] = None,
                  **kwargs):
         super().__init__(node_name, **kwargs)

@@ -829,13 +829,31 @@ class NodeBase:
 # ========================================================================= run_node
 
 
+def make_executor(context=None, *, events: bool = True):
+    """The executor of a node process: rclpy's C++ ``EventsExecutor`` (rclpy 7.1,
+    ``rclpy.experimental``) where it exists and ``events`` -- it dispatches a callback for a
+    fraction of the Python ``SingleThreadedExecutor``'s cost, and the lockstep pays that cost
+    several times per 0.2 ms period -- else the ``SingleThreadedExecutor`` (the recorder:
+    the EventsExecutor of rclpy 7.1.6 fails on raw subscriptions with message info,
+    ``SystemError: null argument to internal routine``)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if not events:
+        return SingleThreadedExecutor(context=context)
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:       # an rclpy without it
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
 def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
     """The conventional thin ``main()`` of one rclpy node process; returns an exit status
     (the node's ``exit_status`` where it has one, the plant's end of run).
 
     ``rclpy.init(args=args)``, ``node = node_cls(**node_kwargs)``, spin until Ctrl-C or
-    SIGTERM (both raise ``KeyboardInterrupt`` here: rclpy's own handler would shut the
-    context down at once, before a recorder could take what is still in flight), an
+    SIGTERM (handled here: rclpy's own handler would shut the context down at once, before a
+    recorder could take what is still in flight; a second one interrupts at once), an
     external shutdown (``ExternalShutdownException``) or the node's own
     ``rclpy.try_shutdown()``; then the node's ``drain()`` where it has one, then
     ``node.destroy_node()`` (a recorder finishes its bag there) and ``rclpy.try_shutdown()``.
@@ -844,13 +862,20 @@ def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
     import signal
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     from biped_sim.errors import BipedSimError
 
+    stop = []
+
     def _interrupt(signum, frame):
-        raise KeyboardInterrupt
+        # a flag, not an exception: raised inside a callback it would be reported as the
+        # callback's error; the loop below sees it within its 0.1 s wait.  A second signal
+        # does interrupt.
+        if stop:
+            raise KeyboardInterrupt
+        stop.append(signum)
 
     old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -858,10 +883,10 @@ def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
     status = 0
     try:
         node = node_cls(runtime=RCLPY, **node_kwargs)
-        executor = SingleThreadedExecutor()
+        executor = make_executor(events=getattr(node, 'events_executor', True))
         executor.add_node(node.ros_node)
         # a bounded wait, so that the Python signal handler runs within 0.1 s
-        while rclpy.ok() and not getattr(node, 'done', False):
+        while rclpy.ok() and not stop and not getattr(node, 'done', False):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
