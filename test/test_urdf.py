@@ -155,7 +155,8 @@ def test_full_precision_numbers(model, root):
     assert n > 100
     # a number that needs all 17 digits survives
     txt = urdf_string(model, root=root)
-    ixx = model.body.bodies["left_foot"].inertia[0][0]
+    # (the longest of the inertias: which body's needs 17 digits depends on the open choices)
+    ixx = max((b.inertia[i][i] for b in model.body.bodies.values() for i in range(3)), key=lambda v: len(repr(v)))
     assert repr(ixx) in txt and len(repr(ixx)) > 15
 
 
