@@ -15,7 +15,7 @@ from biped_control.params import control_params
 from biped_control.summary import SUMMARY_FIELDS
 from biped_control.walk import write_outputs
 from biped_sim.analysis.replay import (LOG_COLS, QLOG_EVERY, BagError, MissingTopicsError, ROOTS, mode_code_of,
-                                       replay, synthesize_bag)
+                                       replay)
 from biped_sim.analysis.report import WALL_FIELDS, cycle_stability, summary_of
 from biped_sim.cli import main
 from biped_sim.kinematics import forward_kinematics
@@ -24,6 +24,7 @@ from biped_sim.nodes.graph import run_graph
 from biped_sim.ros.messages import typestore
 from biped_sim.ros.qos import to_rosbags
 from biped_sim.ros.recorder import BagRecorder, read_bag
+from support.synthetic_bag import synthesize_bag
 
 DURATION_NS = 400_000_000        # 0.4 s: a support exchange, tiptoe, slips (as test_graph)
 UNRECORDED = ('kpz', 'd')        # controller gains: not in the bag's custom data (see report)
@@ -236,7 +237,7 @@ def test_not_a_bag(tmp_path, capsys):
     code, _, err = _cli(capsys, 'analyze', str(tmp_path / 'empty'), '--out', str(tmp_path / 'o'), '--quiet')
     assert code == 1 and 'no .mcap file' in err
     code, _, err = _cli(capsys, 'analyze', str(tmp_path / 'nothing'), '--quiet')
-    assert code == 2 and 'no such bag' in err
+    assert code == 1 and 'no such file or directory (not a bag)' in err
 
 
 def test_truncated_bag_is_analysed_up_to_where_it_stops(model, walk, tmp_path, capsys):
@@ -300,7 +301,7 @@ def test_analyze_plots_and_compare(model, walk, tmp_path, capsys):
     assert out == (tmp_path / 'cmp' / 'table.md').read_text()
     code, _, err = _cli(capsys, 'compare', str(tmp_path / 'a_syn'), str(tmp_path / 'nope'), '--out',
                         str(tmp_path / 'cmp'))
-    assert code == 2 and 'nope' in err
+    assert code == 1 and 'nope' in err and 'not a bag' in err
     code, _, err = _cli(capsys, 'compare', str(tmp_path / 'a_syn'), '--labels', 'a,b', '--out', str(tmp_path / 'c'))
     assert code == 2 and '--labels' in err
 

@@ -1,9 +1,10 @@
 """``biped analyze BAG`` and ``biped compare DIR_OR_BAG...`` (registered into biped_sim.cli).
 
-Exit status: 0 done; 1 the input is not a usable bag (not a bag, needed topics missing,
-nothing readable); 2 usage (bad arguments, a path that does not exist, an output directory
-that cannot be written); 3 a truncated bag: what could be read was analysed and written, and
-the message says where reading stopped.
+Exit status: 0 done; 1 the input is not a usable bag (a path that does not exist, not a bag,
+needed topics missing, nothing readable); 2 usage (bad arguments, an output directory that
+cannot be written); 3 an incomplete bag: a truncated or damaged file, a split file that is
+missing, messages out of order or twice: what could be used was analysed and written, and a
+warning names what was not.
 """
 
 from __future__ import annotations
@@ -75,11 +76,16 @@ def _summary_line(s: dict) -> str:
             f"E_in {s['input_energy_j']:.1f} J, eta {'-' if eta is None else f'{eta:.3f}'}")
 
 
-def _truncation_message(rep) -> str:
+def incomplete_warnings(rep) -> list:
+    """One warning per thing the bag holds and the analysis could not use (none: complete)."""
     r = rep.read
-    return (f"{rep.path} is truncated: {r.stop_reason}; analysed what could be read: "
-            f"{len(rep.log)} periods up to t = {rep.t_end_ns * 1e-9:.4f} s "
-            f"({r.chunks} whole chunk(s), {r.bytes_read} of {r.file_bytes} bytes)")
+    out = []
+    if r.truncated:
+        out.append(f"{rep.path} is truncated: {r.stop_reason}; analysed what could be read: "
+                   f"{len(rep.log)} periods up to t = {rep.t_end_ns * 1e-9:.4f} s "
+                   f"({r.chunks} whole chunk(s), {r.bytes_read} of {r.file_bytes} bytes)")
+    out += [f"{rep.path}: {p}" for p in r.problems]
+    return out
 
 
 # --------------------------------------------------------------------------- analyze
@@ -100,7 +106,7 @@ def cmd_analyze(args) -> int:
 
     bag = Path(args.bag)
     if not bag.exists():
-        return _fail(f"{args.bag}: no such bag (file or directory)")
+        return _fail(f"{args.bag}: no such file or directory (not a bag)", EXIT_BAD_INPUT)
     out_path = args.out or str(Path("runs") / "analyze" / _run_name(bag))
     out = _writable_dir(out_path)
     if out is None:
@@ -121,10 +127,10 @@ def cmd_analyze(args) -> int:
     print(f"read {len(rep.log)} periods ({rep.t_end_ns * 1e-9:.2f} s simulated, "
           f"{rep.read.file_bytes / 1e6:.1f} MB) in {t_read:.2f} s; wrote {', '.join(res['files'])} in {out} "
           f"({wall:.2f} s in all)", file=sys.stderr)
-    if rep.read.truncated:
-        print(f"biped: warning: {_truncation_message(rep)}", file=sys.stderr)
-        return EXIT_TRUNCATED
-    return 0
+    warnings = incomplete_warnings(rep)
+    for w in warnings:
+        print(f"biped: warning: {w}", file=sys.stderr)
+    return EXIT_TRUNCATED if warnings else 0
 
 
 # --------------------------------------------------------------------------- compare
@@ -155,7 +161,8 @@ def _from_bag(p: Path, model, quiet: bool):
 
 
 def load_run(p: Path, model, *, quiet: bool = True) -> dict:
-    """One compared run: {'summary', 'stability', 'series' (or None), 'split', 'notes'}."""
+    """One compared run: {'summary', 'stability', 'series' (or None), 'split', 'notes',
+    'warnings' (what an incomplete bag could not give)}."""
     from .replay import BagError
     from .report import split_time
 
@@ -180,13 +187,12 @@ def load_run(p: Path, model, *, quiet: bool = True) -> dict:
             notes.append(f"{p}: no series.npz and no bag: left out of the overlays")
         stab = stab or {}
         return {"summary": summary, "stability": stab, "series": series,
-                "split": split_time(stab, summary), "notes": notes}
+                "split": split_time(stab, summary), "notes": notes, "warnings": []}
     if _is_bag(p):
         summary, stab, series, rep = _from_bag(p, model, quiet)
-        if rep.read.truncated:
-            notes.append(f"{p}: truncated bag, read up to t = {rep.t_end_ns * 1e-9:.3f} s")
         return {"summary": summary, "stability": stab, "series": series,
-                "split": split_time(stab, summary), "notes": notes}
+                "split": split_time(stab, summary), "notes": notes + list(rep.notes),
+                "warnings": incomplete_warnings(rep)}
     raise BagError(f"{p}: neither a run directory (summary.json) nor a bag")
 
 
@@ -201,7 +207,7 @@ def cmd_compare(args) -> int:
     paths = [Path(x) for x in args.inputs]
     for p in paths:
         if not p.exists():
-            return _fail(f"{p}: no such file or directory")
+            return _fail(f"{p}: no such file or directory (not a bag)", EXIT_BAD_INPUT)
     labels = None
     if args.labels:
         labels = [s.strip() for s in args.labels.split(",")]
@@ -243,10 +249,26 @@ def cmd_compare(args) -> int:
         for n in r["notes"]:
             print(f"biped: note: {n}", file=sys.stderr)
     print(f"compared {len(runs)} run(s); wrote {', '.join(files)} in {out}", file=sys.stderr)
-    return 0
+    warnings = [w for r in runs for w in r["warnings"]]
+    for w in warnings:
+        print(f"biped: warning: {w}", file=sys.stderr)
+    return EXIT_TRUNCATED if warnings else 0
 
 
 # ----------------------------------------------------------------------------- bench
+
+
+def _synthetic_bag_writer():
+    """``synthesize_bag`` of the source tree's test support, or None (an installed package)."""
+    import importlib.util
+
+    f = Path(__file__).resolve().parents[2] / "test" / "support" / "synthetic_bag.py"
+    if not f.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location("_vla_biped_synthetic_bag", f)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.synthesize_bag
 
 
 def _register_bench():
@@ -255,9 +277,14 @@ def _register_bench():
     @bench.figure("analysis")
     def _analysis(model, quick: bool) -> dict:
         """Replay + summary + cycle stability of a synthetic bag of every topic at the stack's
-        rates (2 s quick, else 30 s = 150k periods); no plots."""
-        from .replay import replay, synthesize_bag
+        rates (2 s quick, else 30 s = 150k periods); no plots.  The bag writer is test support
+        (test/support/synthetic_bag.py): the figure needs the source tree."""
+        from .replay import replay
         from .report import cycle_stability, summary_of
+
+        synthesize_bag = _synthetic_bag_writer()
+        if synthesize_bag is None:
+            return {"analysis_wall_s": None, "analysis_note": "needs the source tree (test/support)"}
 
         dur = 2.0 if quick else 30.0
         with tempfile.TemporaryDirectory(prefix="vla_biped_analysis_") as tmp:

@@ -1,10 +1,11 @@
 """Streaming replay of a recorded run: a rosbag2 MCAP bag -> the per-period log and the events.
 
-:func:`replay` reads a bag directory (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap`` file,
-written by this stack (:class:`~biped_sim.ros.recorder.BagRecorder`) or by any other rosbag2
-MCAP writer (``ros2 bag record -s mcap``, ``rosbags.rosbag2.Writer``) with the topics of
-:mod:`biped_sim.nodes.topics`, and rebuilds from the recorded messages alone what
-:func:`biped_control.summary.summarize` and the plots need:
+:func:`replay` reads a bag directory (``metadata.yaml`` + ``*.mcap``, split bags included)
+or a bare ``.mcap`` file, written by this stack (:class:`~biped_sim.ros.recorder.BagRecorder`)
+or by any other MCAP writer (``ros2 bag record -s mcap``, ``rosbags.rosbag2.Writer``, the
+``mcap`` library's writer) with the topics of :mod:`biped_sim.nodes.topics`, and rebuilds
+from the recorded messages alone what :func:`biped_control.summary.summarize` and the plots
+need:
 
 * the closed-loop log, one row per sampling period ``k`` (columns ``LOG_NAMES[:16]`` of
   :mod:`biped_control.loop`: t, q8, q8_dot, head z, waist z, power (signed, absolute,
@@ -13,46 +14,38 @@ MCAP writer (``ros2 bag record -s mcap``, ``rosbags.rosbag2.Writer``) with the t
   coordinates q, q_dot of ``model.tree(Root(side, pivot))``, tree angle = sign * anatomical
   angle), the effort of the ``/joint_states`` at ``t_k+1`` (the torque applied over period
   k), ``/head_pose/ground_truth`` (psi's head point) and the forward kinematics of the
-  pelvis centre of mass (the float operations of the compiled kernels the plant logs with,
-  vectorised over the periods, so the values are the plant's to the bit);
+  pelvis centre of mass (:mod:`.pelvis`: the plant's values to the bit);
 * the hybrid events (``/gait/events``), footsteps (``/gait/footstep``), the states at the
   support exchanges (``/gait/exchange_state``, the Poincare section of the cycle analysis),
   the gait modes on change (``/gait/mode``), the last energy books (``/energy``), the final
   time (last ``/clock``) and the run's end (``run_end``).
 
-Streaming
----------
-The MCAP records are walked sequentially; each chunk (at most ``chunk_size`` bytes, 1 MiB
-for this stack's recorder) is decompressed (zstd, lz4 or none), its CRC checked, its
-messages located from the Message Index records that follow it (or by walking its records
-where there are none), and the messages of the full-rate topics are decoded *in bulk*: a ``JointState`` or ``PoseStamped``
-of a fixed layout (same names, same frame id length) is a fixed byte pattern, so the
-float64 arrays of a whole chunk are gathered with numpy instead of deserializing message
-by message.  The rare topics are deserialized with the Jazzy typestore.  The states of
-the full-rate topics are paired by their header **stamps**, not by log time or file
-order (a chunk boundary, or a real recorder's receive-time log stamps, change nothing);
-every chunk's messages are taken in log-time order.  Topics the analysis does not use
-(``/tf`` beyond a model check, ``/head_pose``, the commands, contact wrenches) are counted
-and skipped.  What is kept grows only with the outputs: 16 floats per period for the log,
-the tree coordinates every ``QLOG_EVERY`` periods (stick figures), one record per event,
+Reading is :mod:`.bagfiles` (the ``mcap`` library: framing, chunks, schemas, channels per
+file), decoding :mod:`.cdr` (the full-rate topics in bulk).  The states of the full-rate
+topics are paired by their header **stamps**, not by log time, file or chunk order, so the
+result does not depend on the layout (compression, chunk size, index, split files, the
+order of messages within what has not been paired yet).  Topics the analysis does not use
+are counted and skipped.  What is kept grows only with the outputs: 16 floats per period
+for the log, the tree coordinates every ``QLOG_EVERY`` periods, one record per event,
 footstep and exchange.
 
 Bad input
 ---------
-* not a bag (no MCAP magic, a directory without ``.mcap``, sqlite3 storage): :class:`BagError`;
+* not a bag (no such path, no MCAP magic, a directory without ``.mcap``, sqlite3 storage):
+  :class:`BagError`;
 * a bag without the needed topics: :class:`MissingTopicsError` naming them;
-* a truncated file (a killed recorder: no footer, a partial last record or chunk, a CRC
-  mismatch): everything up to the last whole chunk is analysed; ``Replay.read`` says where
-  reading stopped (byte, simulated time) and why.
+* what cannot be used is analysed up to where it stops and said (``ReadInfo.stop_reason``,
+  ``ReadInfo.problems``; ``biped analyze`` exits 3): a truncated file (no footer, a partial
+  record or chunk, a CRC mismatch), a split file ``metadata.yaml`` lists that is missing
+  (the files before it are read), states that come more than ``REORDER_WINDOW_NS`` (0.1 s
+  of stamps) after later ones (out of order beyond what streaming can place) and duplicate
+  messages.
 """
 
 from __future__ import annotations
 
-import math
-import struct
 import sys
 import time
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
@@ -61,14 +54,16 @@ import numpy as np
 
 from biped_control.loop import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY, L_PIN, L_PIVTOE, L_PPOS, \
     L_Q, L_Q8, L_QD8, L_ROOT, L_SIDE, L_T, L_WAISTZ, FREE_CONTACT, SUPPORT_CONTACT
-from biped_sim import kernel as K
-from biped_sim.errors import BipedSimError
 from biped_sim.nodes import topics as T
-from biped_sim.tree import Root
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
+from .bagfiles import BagError, McapScan, resolve_bag
+from .cdr import CdrError, decode_joint_state, decode_joint_states, decode_pose_stamped, deserialize, stamps
+from .pelvis import ROOT_CODE, ROOTS, TreeMaps
+
 LOG_COLS = L_ROOT + 3            # the 16 log columns a replay rebuilds (LOG_NAMES[:16])
 QLOG_EVERY = 50                  # periods between rows of the tree-coordinate log (stick figures)
+#: how far (header stamps) a full-rate message may come after later ones and still be used
+REORDER_WINDOW_NS = 100_000_000
 
 #: topics the summary cannot do without
 REQUIRED_TOPICS = ('/clock', '/joint_states', '/support/joint_states', '/energy', '/gait/footstep',
@@ -81,13 +76,7 @@ OPTIONAL_TOPICS = ('/head_pose/ground_truth', '/gait/exchange_state', '/robot_de
                    '/head_pose/status')
 #: /gait/events kinds the plant node adds to the plant's own events (not in Plant.events)
 NODE_EVENT_KINDS = ('run_end', 'command_timeout', 'bad_command')
-
-ROOTS = (Root('left', 'toe'), Root('left', 'heel'), Root('right', 'toe'), Root('right', 'heel'))
-_ROOT_CODE = {f'{r.side}_{r.pivot}': i for i, r in enumerate(ROOTS)}
-
-
-class BagError(BipedSimError):
-    """The input is not a readable bag of this stack's topics (message says why)."""
+_ROOT_CODE = ROOT_CODE
 
 
 class MissingTopicsError(BagError):
@@ -109,7 +98,7 @@ class ReadInfo:
     file_bytes: int = 0
     bytes_read: int = 0               #: bytes of whole records taken, over all files
     chunks: int = 0
-    truncated: bool = False           #: no footer, a partial record, a bad chunk
+    truncated: bool = False           #: the bag stops early: a cut or damaged file, a missing file
     stop_reason: Optional[str] = None
     stopped_at_byte: Optional[int] = None   #: in the file named by ``stopped_in``
     stopped_in: Optional[str] = None
@@ -118,11 +107,32 @@ class ReadInfo:
     counts: Dict[str, int] = field(default_factory=dict)
     types: Dict[str, str] = field(default_factory=dict)
     dropped_states: int = 0           #: full-rate states without their partner topic
-    out_of_order: int = 0             #: states that came after a later stamp (ignored)
+    out_of_order: int = 0             #: states older than (or as old as) one already paired: not used
+    duplicates: int = 0               #: messages recorded twice (the copies are not used)
+    log_time_disorder: int = 0        #: messages logged before an earlier one of their topic (used)
+    missing_files: List[str] = field(default_factory=list)
     wall_s: float = 0.0
 
+    @property
+    def problems(self) -> List[str]:
+        """What the bag holds and the analysis could not use (besides a stop)."""
+        out = []
+        if self.out_of_order:
+            out.append(f'{self.out_of_order} state message(s) out of order (older than a state already '
+                       'paired) were not used')
+        if self.duplicates:
+            out.append(f'{self.duplicates} duplicate message(s) (the same stamp or the same record twice) '
+                       'were not used')
+        return out
+
+    @property
+    def complete(self) -> bool:
+        return not self.truncated and not self.problems
+
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        d = dict(self.__dict__)
+        d['problems'] = self.problems
+        return d
 
 
 @dataclass
@@ -218,316 +228,6 @@ def mode_code_of(name: str) -> int:
     return sc + 3 * ss + 6 * fc + 24 * fsl
 
 
-# --------------------------------------------------------------------- bag discovery
-
-
-def _read_metadata_yaml(path: Path) -> Optional[dict]:
-    import yaml
-    try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
-        return doc['rosbag2_bagfile_information']
-    except (OSError, KeyError, TypeError, yaml.YAMLError):
-        return None
-
-
-def resolve_bag(path) -> Tuple[List[Path], Optional[dict]]:
-    """The MCAP files of a bag (directory or file) in order, and its rosbag2 metadata (or
-    None).  FileNotFoundError if the path does not exist; :class:`BagError` if it is no bag."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f'{p}: no such file or directory')
-    if p.is_dir():
-        meta = _read_metadata_yaml(p / 'metadata.yaml') if (p / 'metadata.yaml').exists() else None
-        if meta is not None and meta.get('storage_identifier') not in (None, 'mcap'):
-            raise BagError(f'{p}: storage {meta.get("storage_identifier")!r} is not supported; '
-                           'convert it to MCAP (ros2 bag convert, storage_id: mcap)')
-        files: List[Path] = []
-        if meta is not None:
-            for rel in meta.get('relative_file_paths') or []:
-                f = p / rel
-                if f.is_file() and f.suffix == '.mcap':
-                    files.append(f)
-        if not files:
-            files = sorted(p.glob('*.mcap'), key=lambda f: (len(f.name), f.name))
-        if not files:
-            if list(p.glob('*.db3')):
-                raise BagError(f'{p}: a sqlite3 bag; only MCAP bags are read (ros2 bag convert '
-                               'to storage_id mcap)')
-            raise BagError(f'{p} is not a rosbag2 bag: no .mcap file in it')
-        for f in files:
-            _check_magic(f)
-        return files, meta
-    _check_magic(p)
-    meta = None
-    side = p.parent / 'metadata.yaml'
-    if side.exists():
-        m = _read_metadata_yaml(side)
-        if m is not None and p.name in (m.get('relative_file_paths') or []):
-            meta = m
-    return [p], meta
-
-
-def _check_magic(f: Path):
-    with open(f, 'rb') as fh:
-        head = fh.read(16)
-    if head.startswith(b'SQLite format 3'):
-        raise BagError(f'{f}: a sqlite3 bag file; only MCAP bags are read (ros2 bag convert to '
-                       'storage_id mcap)')
-    if not head.startswith(MCAP_MAGIC):
-        raise BagError(f'{f} is not a bag: not an MCAP file (no MCAP magic)')
-
-
-# --------------------------------------------------------------------- low-level CDR
-
-_U8Q = struct.Struct('<BQ').unpack_from
-_U16 = struct.Struct('<H').unpack_from
-_U32 = struct.Struct('<I').unpack_from
-_U64 = struct.Struct('<Q').unpack_from
-_CHUNK_HDR = struct.Struct('<QQQI').unpack_from
-
-
-def _mstr(b, p):
-    n, = _U32(b, p)
-    return bytes(b[p + 4:p + 4 + n]).decode('utf-8', 'replace'), p + 4 + n
-
-
-def _gather(buf8: np.ndarray, starts: np.ndarray, off: int, nbytes: int) -> np.ndarray:
-    """(n, nbytes) uint8 of ``buf8[starts + off : ... + nbytes]``."""
-    return buf8[(starts + off)[:, None] + np.arange(nbytes)[None, :]]
-
-
-def _stamps(buf8, D) -> np.ndarray:
-    """Header stamps [ns] of CDR messages starting at D (the stamp is the first field)."""
-    raw = _gather(buf8, D, 4, 8)
-    sec = raw[:, :4].copy().view('<i4')[:, 0].astype(np.int64)
-    nsec = raw[:, 4:].copy().view('<u4')[:, 0].astype(np.int64)
-    return sec * 1_000_000_000 + nsec
-
-
-def _al(p, a):
-    """Align absolute data offset p (CDR body starts at 4) to a."""
-    return p + ((-(p - 4)) % a)
-
-
-def _js_layout(data) -> Tuple[List[str], List[Tuple[int, int, int]], int]:
-    """Names, [(count offset, data offset, count)] of position/velocity/effort and the end of
-    the names block, of one CDR JointState."""
-    flen, = _U32(data, 12)
-    p = 16 + flen
-    p = _al(p, 4)
-    n, = _U32(data, p)
-    p += 4
-    names = []
-    for _ in range(n):
-        p = _al(p, 4)
-        ln, = _U32(data, p)
-        names.append(bytes(data[p + 4:p + 4 + ln - 1]).decode('utf-8'))
-        p += 4 + ln
-    names_end = p
-    arrays = []
-    for _ in range(3):
-        p = _al(p, 4)
-        c, = _U32(data, p)
-        cp = p
-        p += 4
-        if c:
-            p = _al(p, 8)
-        arrays.append((cp, p, c))
-        p += 8 * c
-    if p > len(data):
-        raise ValueError('JointState shorter than its layout')
-    return names, arrays, names_end
-
-
-def _f64_block(buf8, D, off, count):
-    """(n, count) float64 at ``buf8[D + off:]``: gathered as float64 words (one view of the
-    buffer per alignment residue), 8 times fewer indices than bytes."""
-    A = D + off
-    out = np.empty((len(A), count))
-    res = A & 7
-    buf = buf8.base if isinstance(buf8.base, (bytes, bytearray, memoryview)) else buf8
-    for r in np.unique(res):
-        g = np.nonzero(res == r)[0] if len(res) > 1 else np.arange(len(res))
-        f = np.frombuffer(buf, '<f8', count=(len(buf8) - int(r)) // 8, offset=int(r))
-        out[g] = f[((A[g] - r) >> 3)[:, None] + np.arange(count)[None, :]]
-    return out
-
-
-def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: Tuple[str, ...],
-                        *, frames: bool = False):
-    """Bulk decode of CDR JointStates at data offsets D (lengths DL): stamps (n,), position,
-    velocity, effort (n, len(want)) in the order of ``want`` (NaN where a message has no such
-    array) and, with ``frames``, the frame ids (n,) as a list of str.  Messages are grouped by
-    their exact layout (names block and counts), one template parse per group."""
-    n = len(D)
-    pos = np.full((n, len(want)), np.nan)
-    vel = np.full((n, len(want)), np.nan)
-    eff = np.full((n, len(want)), np.nan)
-    frame_ids: List[str] = [''] * n if frames else []
-    if n == 0:
-        return np.zeros(0, np.int64), pos, vel, eff, frame_ids
-    st = _stamps(buf8, D)
-    flen = _gather(buf8, D, 12, 4).copy().view('<u4')[:, 0].astype(np.int64)
-    todo = np.arange(n)
-    while len(todo):
-        i0 = todo[0]
-        d0 = int(D[i0])
-        msg0 = buf8[d0:d0 + int(DL[i0])].tobytes()
-        names, arrays, names_end = _js_layout(msg0)
-        fl0 = int(flen[i0])
-        same = todo[(flen[todo] == fl0) & (DL[todo] == DL[i0])]
-        # the same layout: the same names block and the same array counts
-        regions = [(16 + fl0, names_end - (16 + fl0))] + [(cp, 4) for cp, _o, _c in arrays]
-        sig_ok = np.ones(len(same), bool)
-        for off, nb_ in regions:
-            if nb_ <= 0:
-                continue
-            blk = _gather(buf8, D[same], off, nb_)
-            sig_ok &= np.all(blk == np.frombuffer(msg0, np.uint8, nb_, off)[None, :], axis=1)
-        grp = same[sig_ok]
-        idx = {nm: i for i, nm in enumerate(names)}
-        cols = [idx.get(w, -1) for w in want]
-        for out, (_cp, off, c) in zip((pos, vel, eff), arrays):
-            if c != len(names) or c == 0:
-                continue
-            blk = _f64_block(buf8, D[grp], off, c)
-            for j, cj in enumerate(cols):
-                if cj >= 0:
-                    out[grp, j] = blk[:, cj]
-        if frames:
-            if fl0 > 1:
-                raw = _gather(buf8, D[grp], 16, fl0 - 1)
-                uniq, inv = np.unique(raw, axis=0, return_inverse=True)
-                texts = [bytes(u).decode('utf-8', 'replace') for u in uniq]
-                for k, g in zip(np.ravel(inv), grp):
-                    frame_ids[g] = texts[k]
-        done = np.zeros(n, bool)
-        done[grp] = True
-        todo = todo[~done[todo]]
-    return st, pos, vel, eff, frame_ids
-
-
-def decode_pose_stamped(buf8: np.ndarray, D: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Bulk decode of CDR PoseStamped: stamps (n,), position (n, 3)."""
-    n = len(D)
-    xyz = np.zeros((n, 3))
-    if n == 0:
-        return np.zeros(0, np.int64), xyz
-    st = _stamps(buf8, D)
-    flen = _gather(buf8, D, 12, 4).copy().view('<u4')[:, 0].astype(np.int64)
-    for fl in np.unique(flen):
-        g = np.nonzero(flen == fl)[0]
-        off = _al(16 + int(fl), 8)
-        xyz[g] = _f64_block(buf8, D[g], off, 3)
-    return st, xyz
-
-
-# ------------------------------------------------------------- pelvis kinematics
-
-
-def _cos_sin(q: np.ndarray):
-    """cos, sin of every element through the C library (what the compiled kernels call), so
-    that the kinematics below are the plant's to the bit."""
-    m = len(q)
-    return (np.fromiter(map(math.cos, q.tolist()), float, m), np.fromiter(map(math.sin, q.tolist()), float, m))
-
-
-def chain_point_rows(kt, Q: np.ndarray, W: np.ndarray, body: int, off: np.ndarray) -> np.ndarray:
-    """World position (m, 3) of the point ``off`` of ``body`` for every row of the tree
-    coordinates Q (m, n), plus the tree root W (m, 3): the float operations of
-    ``kernel._joint_transforms`` + ``contact.world_frames`` + ``contact.point_world`` (the
-    plant's log: waist height, pelvis y) in the same order, vectorised over the rows and
-    limited to the body's chain of ancestors."""
-    chain = []
-    i = int(body)
-    while i >= 0:
-        chain.append(i)
-        i = int(kt.parent[i])
-    chain.reverse()
-    m = Q.shape[0]
-    WR: Dict[int, np.ndarray] = {}
-    Wp: Dict[int, np.ndarray] = {}
-    for i in chain:
-        ax = kt.axis[i]
-        x, y, z = float(ax[0]), float(ax[1]), float(ax[2])
-        R = np.empty((m, 3, 3))
-        ph = np.empty((m, 3))
-        if kt.jtype[i] == 1:
-            R[:] = np.eye(3)
-            for r in range(3):
-                ph[:, r] = kt.p_hat[i, r] + kt.axis[i, r] * Q[:, i]
-        else:
-            c, s_ = _cos_sin(Q[:, i])
-            C = 1.0 - c
-            R[:, 0, 0] = c + x * x * C
-            R[:, 0, 1] = x * y * C - z * s_
-            R[:, 0, 2] = x * z * C + y * s_
-            R[:, 1, 0] = y * x * C + z * s_
-            R[:, 1, 1] = c + y * y * C
-            R[:, 1, 2] = y * z * C - x * s_
-            R[:, 2, 0] = z * x * C - y * s_
-            R[:, 2, 1] = z * y * C + x * s_
-            R[:, 2, 2] = c + z * z * C
-            ph[:] = kt.p_hat[i]
-        p = int(kt.parent[i])
-        if p < 0:
-            WR[i], Wp[i] = R, ph
-            continue
-        Rp, pp = WR[p], Wp[p]
-        Ri = np.empty((m, 3, 3))
-        pi = np.empty((m, 3))
-        for r in range(3):
-            acc = np.zeros(m)
-            for c_ in range(3):
-                sm = np.zeros(m)
-                for k in range(3):
-                    sm = sm + Rp[:, r, k] * R[:, k, c_]
-                Ri[:, r, c_] = sm
-                acc = acc + Rp[:, r, c_] * ph[:, c_]
-            pi[:, r] = pp[:, r] + acc
-        WR[i], Wp[i] = Ri, pi
-    Rb, pb = WR[int(body)], Wp[int(body)]
-    o0, o1, o2 = float(off[0]), float(off[1]), float(off[2])
-    out = np.empty((m, 3))
-    for r in range(3):
-        out[:, r] = (pb[:, r] + Rb[:, r, 0] * o0 + Rb[:, r, 1] * o1 + Rb[:, r, 2] * o2) + W[:, r]
-    return out
-
-
-class TreeMaps:
-    """Per support root: the tree, its packed kernel arrays, the anatomical -> tree maps
-    (``perm``: tree index of each JOINT_NAMES joint, ``sgn``), the tree-order list of
-    anatomical joints (power sums in the plant's order) and the pelvis COM."""
-
-    def __init__(self, model):
-        self.model = model
-        self.trees = [model.tree(r) for r in ROOTS]
-        self.kts = [K.pack(t) for t in self.trees]
-        self.perm, self.sgn, self.order = [], [], []
-        for t in self.trees:
-            perm = np.array([t.joint_names.index(nm) for nm in T.JOINT_NAMES], dtype=np.int64)
-            self.perm.append(perm)
-            self.sgn.append(np.asarray(t.sign, dtype=float)[perm])
-            inv = {int(j): a for a, j in enumerate(perm)}
-            self.order.append(np.array([inv[j] for j in range(t.n) if j in inv], dtype=np.int64))
-        self.pelvis = [t.body_names.index('pelvis') for t in self.trees]
-        self.pelvis_com = [np.ascontiguousarray(kt.com[b]) for kt, b in zip(self.kts, self.pelvis)]
-        self.n = self.trees[0].n
-
-    def tree_q(self, r: int, anat: np.ndarray, sup: np.ndarray) -> np.ndarray:
-        """Tree coordinates (m, n) of root r from anatomical (m, 16) and support (m, 2: slip,
-        pivot) values."""
-        Q = np.zeros((anat.shape[0], self.n))
-        Q[:, self.perm[r]] = self.sgn[r] * anat
-        Q[:, 0] = sup[:, 0]
-        Q[:, 1] = sup[:, 1]
-        return Q
-
-    def pelvis_zy(self, r: int, Q: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """(z, y) of the pelvis COM for every row (waist height, pelvis y of the log)."""
-        P = chain_point_rows(self.kts[r], Q, W, self.pelvis[r], self.pelvis_com[r])
-        return P[:, [2, 1]]
-
 
 # ---------------------------------------------------------------------- the reader
 
@@ -548,18 +248,17 @@ class _Growing:
             return np.zeros((0, self.ncols))
         return np.concatenate(self.blocks, axis=0)
 
-    def __len__(self):
-        return sum(len(b) for b in self.blocks)
-
 
 class _Stream:
-    """Not yet paired full-rate rows of one topic, by stamp."""
+    """Not yet paired full-rate rows of one topic, by stamp (a stamp twice: the copy is
+    counted in ``duplicates`` and left out)."""
 
     def __init__(self):
         self.st = np.zeros(0, np.int64)
         self.cols: Dict[str, np.ndarray] = {}
         self.max_seen: Optional[int] = None
         self.present = False
+        self.duplicates = 0
 
     def add(self, st, **cols):
         if not len(st):
@@ -570,10 +269,15 @@ class _Stream:
         if self.cols:
             st = np.concatenate((self.st, st))
             cols = {k: np.concatenate((self.cols[k], v)) for k, v in cols.items()}
-        if len(st) > 1 and np.any(st[1:] < st[:-1]):
+        if len(st) > 1 and np.any(st[1:] <= st[:-1]):
             o = np.argsort(st, kind='stable')
             st = st[o]
             cols = {k: v[o] for k, v in cols.items()}
+            keep = np.concatenate(([True], st[1:] != st[:-1]))
+            if not keep.all():
+                self.duplicates += int(np.sum(~keep))
+                st = st[keep]
+                cols = {k: v[keep] for k, v in cols.items()}
         self.st, self.cols = st, cols
 
     def take_upto(self, h):
@@ -592,7 +296,8 @@ class BagReader:
         from biped_sim.ros.messages import typestore
 
         self.path = Path(path)
-        self.files, self.meta = resolve_bag(self.path)
+        self.bag = resolve_bag(self.path)
+        self.files, self.meta = self.bag.files, self.bag.meta
         if model is None:
             from biped_sim.model import load
             model = load()
@@ -601,9 +306,8 @@ class BagReader:
         self.progress = progress
         self.ts = typestore()
         self.read = ReadInfo(files=[str(f) for f in self.files],
-                             file_bytes=sum(f.stat().st_size for f in self.files))
-        self.channels: Dict[int, Tuple[str, str, str]] = {}   # id -> (topic, type, encoding)
-        self.schemas: Dict[int, str] = {}
+                             file_bytes=sum(f.stat().st_size for f in self.files),
+                             missing_files=[str(f) for f in self.bag.missing])
         self.custom_data: Dict[str, str] = dict((self.meta or {}).get('custom_data') or {})
         self._mcap_meta_custom: Dict[str, str] = {}
         self.vision_status: Dict[str, str] = {}
@@ -621,6 +325,7 @@ class BagReader:
         self.footsteps: List[Tuple[int, float, float, float]] = []
         self.exchanges: List[ExchangeState] = []
         self.modes: List[Tuple[int, str]] = []
+        self._modes_sorted = True
         self.energy_raw: Optional[Tuple[int, bytes, str]] = None
         self.urdf: Optional[str] = None
         self.tf_pelvis: List[Tuple[int, Tuple[float, float, float]]] = []
@@ -628,131 +333,118 @@ class BagReader:
         self.dt_ns: Optional[int] = None
         self._waist = T.JOINT_NAMES.index('waist')
         self._bytes_base = 0
+        self._topics = set()
+        self._last_lt: Dict[str, int] = {}
+        self._rare_seen = set()
+        self._t_prog = time.perf_counter()
 
     # ------------------------------------------------------------------ records
-    def _channel(self, b, p):
-        cid, = _U16(b, p)
-        sid, = _U16(b, p + 2)
-        topic, p2 = _mstr(b, p + 4)
-        enc, p2 = _mstr(b, p2)
-        self.channels[cid] = (topic, self.schemas.get(sid, ''), enc)
-
-    def _schema(self, b, p):
-        sid, = _U16(b, p)
-        name, _ = _mstr(b, p + 2)
-        self.schemas[sid] = name
-
-    def _metadata(self, b, p):
-        name, p2 = _mstr(b, p)
+    def _metadata(self, name: str, kv: Dict[str, str]):
         if name != 'rosbag2':
             return
-        mlen, = _U32(b, p2)
-        q, end = p2 + 4, p2 + 4 + mlen
-        kv = {}
-        while q < end:
-            k, q = _mstr(b, q)
-            v, q = _mstr(b, q)
-            kv[k] = v
         text = kv.get('serialized_metadata')
         if text:
             import yaml
             try:
                 doc = yaml.safe_load(text) or {}
                 doc = doc.get('rosbag2_bagfile_information', doc)
-                self._mcap_meta_custom = dict(doc.get('custom_data') or {})
+                self._mcap_meta_custom.update(doc.get('custom_data') or {})
             except (yaml.YAMLError, AttributeError, TypeError):
                 pass
 
-    def _walk_records(self, buf) -> Dict[int, List[int]]:
-        """Message record offsets per channel in a chunk's records (schemas and channels
-        inside the chunk are registered on the way)."""
-        by: Dict[int, List[int]] = {}
-        q, L = 0, len(buf)
-        while q + 9 <= L:
-            op, ln = _U8Q(buf, q)
-            end = q + 9 + ln
-            if end > L:
-                raise ValueError(f'a record overruns its chunk at offset {q}')
-            if op == 5:
-                cid = buf[q + 9] | (buf[q + 10] << 8)
-                lst = by.get(cid)
-                if lst is None:
-                    lst = by[cid] = []
-                lst.append(q)
-            elif op == 3:
-                self._schema(buf, q + 9)
-            elif op == 4:
-                self._channel(buf, q + 9)
-            q = end
-        return by
+    def _progress(self, pos):
+        self.read.bytes_read = self._bytes_base + pos
+        if self.progress is not None and time.perf_counter() - self._t_prog > 0.5:
+            self._t_prog = time.perf_counter()
+            self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
 
     # ------------------------------------------------------------------ batches
     def _batch(self, buf, by):
         buf8 = np.frombuffer(buf, np.uint8)
         rare = []
-        for cid, offs in by.items():
-            ch = self.channels.get(cid)
-            if ch is None:
-                raise BagError(f'{self.path}: a message on channel {cid}, which no channel record defines')
-            topic, typ, enc = ch
-            O = np.asarray(offs, dtype=np.int64)
+        for ch, O in by.items():
+            topic, typ, enc = ch.topic, ch.type, ch.encoding
             self.read.counts[topic] = self.read.counts.get(topic, 0) + len(O)
             self.read.types[topic] = typ
             if topic not in REQUIRED_TOPICS and topic not in OPTIONAL_TOPICS:
                 continue
             if enc != 'cdr':
                 raise BagError(f'{self.path}: topic {topic} is encoded as {enc!r}; expected cdr')
-            ln = _gather(buf8, O, 1, 8).view('<u8')[:, 0].astype(np.int64)
-            lt = _gather(buf8, O, 15, 8).view('<u8')[:, 0].astype(np.int64)
+            ln = buf8[(O + 1)[:, None] + np.arange(8)].copy().view('<u8')[:, 0].astype(np.int64)
+            lt = buf8[(O + 15)[:, None] + np.arange(8)].copy().view('<u8')[:, 0].astype(np.int64)
             D = O + 31
             DL = ln - 22
+            # log-time order: the analysis does not need it (states by stamp, events sorted)
+            prev = self._last_lt.get(topic)
+            seq = lt if prev is None else np.concatenate(([prev], lt))
+            runmax = np.maximum.accumulate(seq)
+            self.read.log_time_disorder += int(np.sum(seq[1:] < runmax[:-1]))
+            self._last_lt[topic] = int(runmax[-1])
             if len(lt) > 1 and np.any(lt[1:] < lt[:-1]):
                 o = np.argsort(lt, kind='stable')
                 O, D, DL, lt = O[o], D[o], DL[o], lt[o]
             last = int(lt[-1])
             if self.read.last_log_time_ns is None or last > self.read.last_log_time_ns:
                 self.read.last_log_time_ns = last
-            if topic == '/joint_states':
-                st, pos, vel, eff, _ = decode_joint_states(buf8, D, DL, T.JOINT_NAMES)
-                self.js.add(st, pos=pos, vel=vel, eff=eff)
-            elif topic == '/support/joint_states':
-                st, pos, vel, _eff, fr = decode_joint_states(buf8, D, DL, T.SUPPORT_JOINT_NAMES, frames=True)
-                try:
-                    code = np.array([_ROOT_CODE[f] for f in fr], dtype=np.int64)
-                except KeyError as exc:
-                    raise BagError(f'{self.path}: /support/joint_states frame_id {exc.args[0]!r} is '
-                                   'not a support pivot frame (left_toe ...)') from None
-                self.sup.add(st, pos=pos, vel=vel, root=code)
-            elif topic == '/head_pose/ground_truth':
-                st, xyz = decode_pose_stamped(buf8, D)
-                self.head.add(st, xyz=xyz)
-            elif topic == '/clock':
-                st = _stamps(buf8, D)
-                m = int(st.max())
-                self.clock_last = m if self.clock_last is None else max(self.clock_last, m)
-            elif topic == '/energy':
-                i = int(np.argmax(lt))
-                if self.energy_raw is None or lt[i] >= self.energy_raw[0]:
-                    self.energy_raw = (int(lt[i]), buf8[D[i]:D[i] + DL[i]].tobytes(), typ)
-            elif topic == '/tf':
-                if len(self.tf_pelvis) < 40:
-                    for i in range(min(len(D), 80)):
-                        rare.append((int(lt[i]), topic, typ, buf8[D[i]:D[i] + DL[i]].tobytes()))
-            else:
-                for i in range(len(D)):
-                    rare.append((int(lt[i]), topic, typ, buf8[D[i]:D[i] + DL[i]].tobytes()))
+            try:
+                self._topic_batch(topic, typ, buf8, D, DL, lt, rare)
+            except CdrError as exc:
+                raise BagError(f'{self.path}: a {topic} message ({typ}) cannot be decoded: {exc}') from None
         rare.sort(key=lambda r: r[0])
         for lt_, topic, typ, raw in rare:
             self._rare(lt_, topic, typ, raw)
         self._emit()
 
+    def _topic_batch(self, topic, typ, buf8, D, DL, lt, rare):
+        if topic == '/joint_states':
+            st, pos, vel, eff, _ = decode_joint_states(buf8, D, DL, T.JOINT_NAMES)
+            self.js.add(st, pos=pos, vel=vel, eff=eff)
+        elif topic == '/support/joint_states':
+            st, pos, vel, _eff, fr = decode_joint_states(buf8, D, DL, T.SUPPORT_JOINT_NAMES, frames=True)
+            try:
+                code = np.array([_ROOT_CODE[f] for f in fr], dtype=np.int64)
+            except KeyError as exc:
+                raise BagError(f'{self.path}: /support/joint_states frame_id {exc.args[0]!r} is '
+                               'not a support pivot frame (left_toe ...)') from None
+            self.sup.add(st, pos=pos, vel=vel, root=code)
+        elif topic == '/head_pose/ground_truth':
+            st, xyz = decode_pose_stamped(buf8, D, DL)
+            self.head.add(st, xyz=xyz)
+        elif topic == '/clock':
+            st = stamps(buf8, D)
+            m = int(st.max())
+            self.clock_last = m if self.clock_last is None else max(self.clock_last, m)
+        elif topic == '/energy':
+            i = int(np.argmax(lt))
+            if self.energy_raw is None or lt[i] >= self.energy_raw[0]:
+                self.energy_raw = (int(lt[i]), buf8[D[i]:D[i] + DL[i]].tobytes(), typ)
+        elif topic == '/tf':
+            if len(self.tf_pelvis) < 40:
+                for i in range(min(len(D), 80)):
+                    rare.append((int(lt[i]), topic, typ, buf8[D[i]:D[i] + DL[i]].tobytes()))
+        else:
+            for i in range(len(D)):
+                raw = buf8[D[i]:D[i] + DL[i]].tobytes()
+                key = (topic, int(lt[i]), raw)
+                if key in self._rare_seen:         # the same record twice: counted, not used
+                    self.read.duplicates += 1
+                    continue
+                self._rare_seen.add(key)
+                rare.append((int(lt[i]), topic, typ, raw))
+
     def _deser(self, raw, typ, topic):
         try:
-            return self.ts.deserialize_cdr(raw, typ)
+            return deserialize(self.ts, raw, typ)
         except Exception as exc:  # noqa: BLE001 -- any decoding failure is a bad message
             raise BagError(f'{self.path}: a {topic} message ({typ}) cannot be decoded: {exc}') from None
 
     def _rare(self, lt, topic, typ, raw):
+        if topic == '/gait/exchange_state':
+            try:
+                self._exchange(*decode_joint_state(raw))
+            except CdrError as exc:
+                raise BagError(f'{self.path}: a {topic} message ({typ}) cannot be decoded: {exc}') from None
+            return
         m = self._deser(raw, typ, topic)
         if topic == '/gait/events':
             vals = {kv.key: kv.value for kv in m.values}
@@ -768,10 +460,12 @@ class BagReader:
             st = m.header.stamp
             self.footsteps.append((int(st.sec) * 1_000_000_000 + int(st.nanosec),
                                    float(m.point.x), float(m.point.y), float(m.point.z)))
-        elif topic == '/gait/exchange_state':
-            self._exchange(m)
         elif topic == '/gait/mode':
-            if not self.modes or self.modes[-1][1] != m.data:
+            # on change; a mode logged before the last one kept is sorted in at the end
+            if self.modes and lt < self.modes[-1][0]:
+                self._modes_sorted = False
+                self.modes.append((lt, m.data))
+            elif not self.modes or self.modes[-1][1] != m.data:
                 self.modes.append((lt, m.data))
         elif topic == '/robot_description':
             self.urdf = m.data
@@ -789,24 +483,24 @@ class BagReader:
                     self.tf_pelvis.append((int(st.sec) * 1_000_000_000 + int(st.nanosec),
                                            (float(v.x), float(v.y), float(v.z))))
 
-    def _exchange(self, m):
-        st = m.header.stamp
+    def _exchange(self, st, frame, names, pos, vel, _eff):
         try:
-            r = _ROOT_CODE[m.header.frame_id]
+            r = _ROOT_CODE[frame]
         except KeyError:
-            self.notes.append(f'/gait/exchange_state with frame_id {m.header.frame_id!r} ignored')
+            self.notes.append(f'/gait/exchange_state with frame_id {frame!r} ignored')
             return
-        names = list(m.name)
         try:
             ai = [names.index(nm) for nm in T.JOINT_NAMES]
             si = [names.index(nm) for nm in T.SUPPORT_JOINT_NAMES]
         except ValueError:
             self.notes.append('/gait/exchange_state without the joint names ignored')
             return
-        pos, vel = np.asarray(m.position, float), np.asarray(m.velocity, float)
+        if len(pos) != len(names) or len(vel) != len(names):
+            self.notes.append('/gait/exchange_state without positions and velocities of every joint ignored')
+            return
         q = self.maps.tree_q(r, pos[ai][None, :], pos[si][None, 3:5])[0]
         qd = self.maps.tree_q(r, vel[ai][None, :], vel[si][None, 3:5])[0]
-        self.exchanges.append(ExchangeState(int(st.sec) * 1_000_000_000 + int(st.nanosec), ROOTS[r], q, qd))
+        self.exchanges.append(ExchangeState(st, ROOTS[r], q, qd))
 
     # ------------------------------------------------------------------ pairing
     def _emit(self, final: bool = False):
@@ -816,22 +510,24 @@ class BagReader:
         else:
             if js.max_seen is None or sup.max_seen is None:
                 return
-            h = min(js.max_seen, sup.max_seen)
+            # states are paired once both topics are REORDER_WINDOW_NS past them: a message
+            # may come that much (of stamps) after later ones and still be placed
+            h = min(js.max_seen, sup.max_seen) - REORDER_WINDOW_NS
             if head.present and head.max_seen >= h - 1_000_000_000:
                 h = min(h, head.max_seen)      # (a head pose stream that stopped does not hold the rest)
         st1, c1 = js.take_upto(h)
         st2, c2 = sup.take_upto(h)
         sth, ch = head.take_upto(h)
-        both, i1, i2 = np.intersect1d(st1, st2, assume_unique=False, return_indices=True)
+        if self._last_emitted is not None:
+            # states at or before one already paired cannot be placed any more
+            late1, late2 = st1 <= self._last_emitted, st2 <= self._last_emitted
+            self.read.out_of_order += int(np.sum(late1) + np.sum(late2))
+            st1, c1 = st1[~late1], {k: v[~late1] for k, v in c1.items()}
+            st2, c2 = st2[~late2], {k: v[~late2] for k, v in c2.items()}
+        both, i1, i2 = np.intersect1d(st1, st2, assume_unique=True, return_indices=True)
         self.read.dropped_states += (len(st1) - len(both)) + (len(st2) - len(both))
         if not len(both):
             return
-        if self._last_emitted is not None:
-            ok = both > self._last_emitted
-            self.read.out_of_order += int(np.sum(~ok))
-            both, i1, i2 = both[ok], i1[ok], i2[ok]
-            if not len(both):
-                return
         hxyz = np.full((len(both), 3), np.nan)
         if len(sth):
             j = np.searchsorted(sth, both)
@@ -910,93 +606,8 @@ class BagReader:
             self.qlog.add(full)
         self._rows += m
 
+
     # ------------------------------------------------------------------ files
-    def _scan_file(self, f: Path, file_index: int):
-        """Walk the records of one MCAP file; True if its data section ended properly."""
-        import zstandard
-
-        dz = zstandard.ZstdDecompressor()
-        size = f.stat().st_size
-        done = False
-        loose = bytearray()          # top-level (unchunked) message records
-        pending = None               # (pos, body) of a chunk waiting for its message indexes
-        indexes: List[bytes] = []
-        t_prog = time.perf_counter()
-
-        def flush(with_indexes=True) -> bool:
-            nonlocal pending, indexes, loose
-            ok = True
-            if pending is not None:
-                ok = self._chunk(f, pending[0], pending[1], dz, indexes if with_indexes else [])
-            pending, indexes = None, []
-            if loose:
-                self._loose(loose)
-                loose = bytearray()
-            return ok
-
-        with open(f, 'rb') as fh:
-            fh.seek(8)
-            pos = 8
-            while True:
-                head = fh.read(9)
-                if len(head) < 9:
-                    flush(False)
-                    if head:
-                        self._stop(f, pos, f'the file ends inside a record header at byte {pos} of {size}')
-                    else:
-                        self._stop(f, pos, f'the file ends at byte {pos} without a footer '
-                                           '(the recorder did not finish it)')
-                    break
-                op, ln = _U8Q(head, 0)
-                if pos + 9 + ln > size:
-                    flush(False)
-                    kind = {6: 'chunk', 5: 'message'}.get(op, f'record (opcode 0x{op:02x})')
-                    self._stop(f, pos, f'the file ends inside a {kind} at byte {pos} of {size} '
-                                       f'(it needs {9 + ln} bytes, {size - pos} are there)')
-                    break
-                if op == 0x07 and pending is not None:      # the message index of the last chunk
-                    indexes.append(fh.read(ln))
-                    pos += 9 + ln
-                    continue
-                if op == 0x05:
-                    if pending is not None and not flush():
-                        break
-                    loose += head
-                    loose += fh.read(ln)
-                    if len(loose) > (1 << 20):
-                        self._loose(loose)
-                        loose = bytearray()
-                elif op in (0x06, 0x03, 0x04, 0x0C, 0x02, 0x0F):
-                    if not flush():
-                        break
-                    body = fh.read(ln)
-                    if op == 0x06:
-                        pending = (pos, body)
-                    elif op == 0x03:
-                        self._schema(body, 0)
-                    elif op == 0x04:
-                        self._channel(body, 0)
-                    elif op == 0x0C:
-                        self._metadata(body, 0)
-                    else:                        # data end / footer: the data section is over
-                        done = True
-                        pos += 9 + ln
-                        break
-                else:
-                    if not flush():
-                        break
-                    fh.seek(ln, 1)
-                pos += 9 + ln
-                self.read.bytes_read = self._bytes_base + pos
-                if self.progress is not None and time.perf_counter() - t_prog > 0.5:
-                    t_prog = time.perf_counter()
-                    self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
-        self.read.bytes_read = self._bytes_base + pos
-        if done:
-            self.read.bytes_read = self._bytes_base + size
-        self._bytes_base += size
-        return done
-
     def _stop(self, f, pos, why):
         if self.read.stop_reason is None:
             self.read.truncated = True
@@ -1004,62 +615,6 @@ class BagReader:
             self.read.stopped_at_byte = pos
             self.read.stopped_in = str(f)
 
-    def _loose(self, buf):
-        try:
-            by = self._walk_records(buf)
-        except (ValueError, struct.error):
-            return
-        self._batch(bytes(buf), by)
-
-    def _by_index(self, buf, indexes) -> Optional[Dict[int, np.ndarray]]:
-        """Message record offsets per channel from a chunk's Message Index records (None if
-        they do not describe the chunk: unknown channels, offsets not on message records)."""
-        b8 = np.frombuffer(buf, np.uint8)
-        by: Dict[int, np.ndarray] = {}
-        for ib in indexes:
-            if len(ib) < 6:
-                return None
-            cid, = _U16(ib, 0)
-            blen, = _U32(ib, 2)
-            if blen % 16 or 6 + blen > len(ib) or cid not in self.channels or cid in by:
-                return None
-            offs = np.frombuffer(ib, '<u8', count=blen // 8, offset=6).reshape(-1, 2)[:, 1].astype(np.int64)
-            if len(offs) and (int(offs.max()) + 31 > len(buf) or int(offs.min()) < 0 or np.any(b8[offs] != 5)):
-                return None
-            if len(offs):
-                by[cid] = offs
-        return by
-
-    def _chunk(self, f, pos, body, dz, indexes=()) -> bool:
-        try:
-            t0, t1, usize, crc = _CHUNK_HDR(body, 0)
-            comp, p = _mstr(body, 28)
-            clen, = _U64(body, p)
-            data = body[p + 8:p + 8 + clen]
-            if comp in ('', 'none'):
-                buf = bytes(data)
-            elif comp == 'zstd':
-                buf = dz.decompress(data, max_output_size=usize)
-            elif comp == 'lz4':
-                import lz4.frame
-                buf = lz4.frame.decompress(data)
-            else:
-                raise ValueError(f'unknown chunk compression {comp!r}')
-            if len(buf) != usize:
-                raise ValueError(f'chunk decompresses to {len(buf)} bytes, its header says {usize}')
-            if crc and (zlib.crc32(buf) & 0xFFFFFFFF) != crc:
-                raise ValueError('chunk CRC mismatch')
-            by = self._by_index(buf, indexes) if indexes else None
-            if by is None:
-                by = self._walk_records(buf)
-        except Exception as exc:  # noqa: BLE001 -- a damaged chunk ends the read, as a truncation
-            self._stop(f, pos, f'chunk {self.read.chunks + 1} at byte {pos} is damaged ({exc})')
-            return False
-        self.read.chunks += 1
-        self._batch(buf, by)
-        return True
-
-    # ------------------------------------------------------------------ run
     def _early_topic_check(self):
         if self.meta is None:
             return
@@ -1072,21 +627,44 @@ class BagReader:
         if empty:
             raise MissingTopicsError(self.path, empty, 'recorded without any message')
 
+    def _scan(self):
+        n = len(self.files)
+        for i, f in enumerate(self.files):
+            if self.bag.missing_before == i:
+                gone = self.bag.missing[0]
+                self._stop(gone, 0, f'{gone.name}, a file metadata.yaml lists, is missing; the files '
+                                    'after it are not read')
+                if n - i:
+                    self.notes.append(f'{n - i} file(s) of the bag after the missing one not read')
+                return
+            scan = McapScan(f, self._batch, self._metadata, self._progress)
+            try:
+                stop = scan.run()
+            finally:
+                self._topics |= {c.topic for c in scan.channels.values()}
+                self.read.chunks += scan.chunks
+            size = f.stat().st_size
+            self.read.bytes_read = self._bytes_base + scan.bytes_read
+            self._bytes_base += size
+            if stop is not None:
+                self._stop(f, stop[0], stop[1] if n == 1 else f'{f.name}: {stop[1]}')
+                if i < n - 1:
+                    self.notes.append(f'{n - i - 1} later file(s) of the bag not read')
+                return
+        if self.bag.missing_before == n:
+            gone = self.bag.missing[0]
+            self._stop(gone, 0, f'{gone.name}, the last file metadata.yaml lists, is missing')
+
     def run(self) -> Replay:
         t0 = time.perf_counter()
         self._early_topic_check()
-        for i, f in enumerate(self.files):
-            if not self._scan_file(f, i):
-                # a file without a footer: the bag ends here (later split files are not read)
-                if i < len(self.files) - 1:
-                    self.notes.append(f'{len(self.files) - i - 1} later file(s) of the bag not read')
-                break
+        self._scan()
         self._emit(final=True)
+        self.read.duplicates += self.js.duplicates + self.sup.duplicates + self.head.duplicates
         if self.progress is not None:
             self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
-        topics = {ch[0] for ch in self.channels.values()}
-        self.read.topics = sorted(topics)
-        missing = [t for t in REQUIRED_TOPICS if t not in topics]
+        self.read.topics = sorted(self._topics)
+        missing = [t for t in REQUIRED_TOPICS if t not in self._topics]
         if missing:
             raise MissingTopicsError(self.path, missing, 'not in the bag' if not self.read.truncated
                                      else 'not in what could be read of the truncated bag')
@@ -1102,7 +680,10 @@ class BagReader:
     def _result(self) -> Replay:
         log = self.log.array()
         qlog = self.qlog.array()
-        modes = sorted(self.modes, key=lambda m: m[0])
+        modes = []
+        for m in sorted(self.modes, key=lambda m: m[0]):
+            if not modes or modes[-1][1] != m[1]:
+                modes.append(m)
         if len(log):
             codes = np.zeros(len(log))
             if modes:
@@ -1150,9 +731,9 @@ class BagReader:
         if self.read.dropped_states:
             rep.notes.append(f'{self.read.dropped_states} full-rate message(s) without the partner '
                              'topic of the same stamp were left out')
-        if self.read.out_of_order:
-            rep.notes.append(f'{self.read.out_of_order} state(s) older than one already taken were '
-                             'left out')
+        if self.read.log_time_disorder:
+            rep.notes.append(f'{self.read.log_time_disorder} message(s) logged out of log-time order '
+                             '(placed by their stamps)')
         if self.clock_last is not None and t_last is not None and self.clock_last != t_last \
                 and not self.read.truncated:
             rep.notes.append(f'the last /clock ({self.clock_last} ns) and the last state ({t_last} ns) '
@@ -1189,6 +770,7 @@ class BagReader:
         rep.model_check = mc
 
 
+
 def progress_printer(stream=sys.stderr, *, min_bytes: int = 8 << 20):
     """A replay progress callback: percentage of the bag read and simulated time reached
     (only for bags of at least ``min_bytes``)."""
@@ -1214,184 +796,8 @@ def replay(path, model=None, *, progress=None) -> Replay:
     return BagReader(path, model, progress=progress).run()
 
 
-# ------------------------------------------------------------- synthetic bags (tests)
-
-
-def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, multipliers=None,
-                   e0=None, writer: str = 'stack', model=None, chunk_size: int = 1 << 20,
-                   compression: str = 'zstd', custom_data: Optional[dict] = None) -> dict:
-    """Write a kinematic bag with every topic of the table at the stack's rates, whose
-    Poincare section follows a *known* linear return map (for tests and benchmarks; no
-    dynamics: the joint trajectories are smooth functions of the step phase).
-
-    Every ``step_time_s`` the support side changes.  The section state at exchange i (tree
-    coordinates of the old support tree, as /gait/exchange_state records them) is
-    ``x* + V e_i`` with ``e_{i+1} = M e_i``, M real with eigenvalues ``multipliers``
-    (default 0.6 and 0.4 +- 0.3 i) and V a fixed 6 x 3 map into (q8, q8_dot, q4, q5, q4_dot,
-    q5_dot).  ``writer``: 'stack' (BagRecorder) or 'rosbags' (``rosbags.rosbag2.Writer``
-    with its own MCAP storage, as a third-party recorder).  Returns what was written
-    (multipliers, steps, periods, messages).
-    """
-    from biped_sim.nodes.wire import SERIALIZERS, Wire
-
-    if model is None:
-        from biped_sim.model import load
-        model = load()
-    maps = TreeMaps(model)
-    dt_ns = int(model.config.sampling_time_ns)
-    n_per = int(round(duration_s * 1e9 / dt_ns))
-    step_p = int(round(step_time_s * 1e9 / dt_ns))
-    lam = np.asarray(multipliers if multipliers is not None else [0.6, 0.4 + 0.3j, 0.4 - 0.3j])
-    # a real matrix with these eigenvalues: real blocks for real ones, rotation-scaling for pairs
-    blocks, used = [], set()
-    for i, l in enumerate(lam):
-        if i in used:
-            continue
-        if abs(l.imag) < 1e-15:
-            blocks.append(np.array([[l.real]]))
-            used.add(i)
-        else:
-            j = next(k for k in range(len(lam)) if k not in used and k != i and abs(lam[k] - np.conj(l)) < 1e-12)
-            used |= {i, j}
-            blocks.append(np.array([[l.real, -abs(l.imag)], [abs(l.imag), l.real]]))
-    d = sum(b.shape[0] for b in blocks)
-    M = np.zeros((d, d))
-    k = 0
-    for b in blocks:
-        M[k:k + b.shape[0], k:k + b.shape[0]] = b
-        k += b.shape[0]
-    rng = np.random.default_rng(7)
-    S = rng.normal(size=(d, d)) + 2 * np.eye(d)
-    M = S @ M @ np.linalg.inv(S)
-    V = rng.normal(size=(6, d)) * np.array([[0.05], [0.5], [0.05], [0.05], [0.5], [0.5]])
-    e = np.asarray(e0, float) if e0 is not None else np.ones(d)
-    sect_idx = (8, 4, 5)
-    x_star_q = np.zeros(18)
-    x_star_q[2:8] = (0.1, 0.3, -0.2, 0.25, -0.3, 0.05)
-    x_star_q[8] = 0.12
-    x_star_qd = np.zeros(18)
-    x_star_qd[8], x_star_qd[4], x_star_qd[5] = -0.4, 0.8, -1.1
-
-    w = Wire()
-    ser = {t: SERIALIZERS.get(T.topic(t).type) for t in T.TOPIC_BY_NAME}
-    msgs = 0
-    if writer == 'stack':
-        from biped_sim.ros.recorder import BagRecorder
-        rec = BagRecorder(path, T.recorded(), chunk_size=chunk_size, compression=compression,
-                          custom_data=custom_data)
-
-        def put(topic, msg, t):
-            f = ser[topic]
-            rec.write(topic, f(msg) if f is not None else msg, t)
-
-        def close():
-            rec.close()
-    elif writer == 'rosbags':
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from biped_sim.ros.messages import typestore
-        from biped_sim.ros.qos import to_rosbags
-
-        ts = typestore()
-        wr = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
-        for kk, vv in (custom_data or {}).items():
-            wr.set_custom_data(str(kk), str(vv))
-        wr.open()
-        conns = {t.name: wr.add_connection(t.name, t.type, typestore=ts, offered_qos_profiles=[to_rosbags(t.qos)])
-                 for t in T.TOPICS}
-
-        def put(topic, msg, t):
-            f = ser[topic]
-            wr.write(conns[topic], t, f(msg) if f is not None else ts.serialize_cdr(msg, T.topic(topic).type))
-
-        def close():
-            wr.close()
-    else:
-        raise ValueError(f'writer must be stack or rosbags, got {writer!r}')
-
-    def anat(r, q):
-        return maps.sgn[r] * q[maps.perm[r]]
-
-    try:
-        from biped_sim.urdf import urdf_string
-        put('/robot_description', w.string(urdf_string(model)), 0)
-        side = 0               # 0 left, 1 right
-        W = np.array([-0.135, 0.0, 0.0])
-        foot_y = 0.0
-        put('/gait/support_side', w.string('left'), 0)
-        put('/gait/mode', w.string('flat-stick/air'), 0)
-        put('/gait/footstep', w.point_stamped(0, 'world', (W[0], foot_y, 0.07)), 0)
-        books = np.zeros(12)
-        books[11] = books[10] = 600.0
-        steps = 0
-        for k in range(n_per + 1):
-            t = k * dt_ns
-            kk = k % step_p
-            if k and kk == 0:
-                # support exchange at t: the state before re-rooting, then a new footstep
-                steps += 1
-                e = M @ e
-                r_old = 2 * side
-                x = V @ e
-                q = x_star_q.copy()
-                qd = x_star_qd.copy()
-                q[list(sect_idx)] += x[[0, 2, 3]]
-                qd[list(sect_idx)] += x[[1, 4, 5]]
-                pos = np.concatenate((anat(r_old, q), (W[0], W[1], W[2], q[0], q[1])))
-                vel = np.concatenate((anat(r_old, qd), (0.0, 0.0, 0.0, qd[0], qd[1])))
-                put('/gait/exchange_state', w.joint_state(t, f"{('left', 'right')[side]}_toe",
-                                                          T.JOINT_NAMES + T.SUPPORT_JOINT_NAMES, pos, vel,
-                                                          np.zeros(21)), t)
-                side = 1 - side
-                foot_y += 0.3
-                W = np.array([0.135 if side else -0.135, foot_y, 0.0])
-                sname = ('left', 'right')[side]
-                put('/gait/events', w.diagnostic(0, 'exchange', 'stick; pivot toe', 'plant',
-                                                 {'t_ns': str(t), 'side': sname}), t)
-                put('/gait/footstep', w.point_stamped(t, 'world', (W[0], foot_y, 0.07)), t)
-                put('/gait/support_side', w.string(sname), t)
-                put('/gait/mode', w.string('flat-stick/air'), t)
-            if kk == step_p // 2:
-                put('/gait/events', w.diagnostic(0, 'touchdown', 'heel', 'plant',
-                                                 {'t_ns': str(t), 'side': ('right', 'left')[side]}), t)
-                put('/gait/mode', w.string('toe-stick/heel-stick'), t)
-            ph = kk / step_p
-            r = 2 * side
-            q = x_star_q.copy()
-            q[2:9] += 0.2 * np.sin(2 * np.pi * ph + np.arange(7))
-            qd = x_star_qd.copy()
-            qd[2:9] += 0.2 * 2 * np.pi / step_time_s * np.cos(2 * np.pi * ph + np.arange(7))
-            tau = 5.0 * np.sin(2 * np.pi * ph + np.arange(16))
-            books[0] += float(np.dot(tau, anat(r, qd))) * dt_ns * 1e-9
-            put('/clock', w.clock(t), t)
-            final = k == n_per
-            if final:
-                put('/gait/events', w.diagnostic(0, 'run_end', 'duration', 'plant',
-                                                 {'t_ns': str(t), 'side': ('left', 'right')[side],
-                                                  'steps': str(steps), 'sim_time_s': repr(t * 1e-9)}), t)
-            if k % 50 == 0 or final:
-                put('/energy', w.float64_array(books.copy(), [(nm, 1, 1) for nm in T.ENERGY_FIELDS]), t)
-                zy = maps.pelvis_zy(r, maps.tree_q(r, anat(r, q)[None, :], q[None, 0:2]), W[None, :])[0]
-                put('/tf', w.tf([(t, 'world', 'pelvis', (W[0], zy[1], zy[0]), (0.0, 0.0, 0.0, 1.0))]), t)
-            if k and (k % 10 == 0 or final):
-                put('/contact/left_foot', w.wrench_stamped(t - dt_ns, 'world', (0.0, 1.0, 300.0)), t)
-                put('/contact/right_foot', w.wrench_stamped(t - dt_ns, 'world', (0.0, 0.0, 0.0)), t)
-            put('/head_pose/ground_truth', w.pose_stamped(t, 'world', (W[0], W[1] + 0.1, 1.6),
-                                                          (0.0, 0.0, 0.0, 1.0)), t)
-            put('/head_pose', w.pose_cov_stamped(t, 'world', (W[0], W[1] + 0.1, 1.6), (0.0, 0.0, 0.0, 1.0)), t)
-            put('/support/joint_states', w.joint_state(
-                t, f"{('left', 'right')[side]}_toe", T.SUPPORT_JOINT_NAMES,
-                (W[0], W[1], W[2], q[0], q[1]), (0.0, 0.0, 0.0, qd[0], qd[1])), t)
-            put('/joint_states', w.joint_state(t, '', T.JOINT_NAMES, anat(r, q), anat(r, qd),
-                                               np.zeros(16) if k == 0 else tau), t)
-            if not final:
-                put(T.COMMAND_TOPIC, w.float64_array(tau, [('joints', 16, 1)]), t)
-            msgs += 8
-    finally:
-        close()
-    return {'multipliers': lam, 'steps': steps, 'periods': n_per, 'M': M, 'messages_approx': msgs}
-
 
 __all__ = ['replay', 'BagReader', 'Replay', 'ReadInfo', 'BagEvent', 'ExchangeState', 'BagError',
            'MissingTopicsError', 'REQUIRED_TOPICS', 'NONEMPTY_TOPICS', 'OPTIONAL_TOPICS', 'resolve_bag', 'mode_code_of',
-           'decode_joint_states', 'decode_pose_stamped', 'TreeMaps', 'progress_printer', 'synthesize_bag',
-           'LOG_COLS', 'QLOG_EVERY']
+           'decode_joint_states', 'decode_pose_stamped', 'TreeMaps', 'ROOTS', 'progress_printer', 'LOG_COLS',
+           'QLOG_EVERY']
