@@ -27,7 +27,6 @@ from biped_sim.ros.recorder import BagRecorder, read_bag
 from support.synthetic_bag import synthesize_bag
 
 DURATION_NS = 400_000_000        # 0.4 s: a support exchange, tiptoe, slips (as test_graph)
-UNRECORDED = ('kpz', 'd')        # controller gains: not in the bag's custom data (see report)
 
 
 def soft_params(model):
@@ -92,12 +91,11 @@ def test_analyze_reproduces_the_walk_summary(walk, tmp_path, capsys):
     got = json.loads((tmp_path / 'summary.json').read_text())
     want = walk['summary']
     assert tuple(k for k in got if k != 'notes') == tuple(k for k in want if k != 'notes')
-    # the gains are reproduced if the bag records them (custom data vla_biped.kpz / .d), else null
+    # the stack's recorder writes the run's gains into the bag (custom data vla_biped.kpz, .d),
+    # so every field is reproduced, the gains included (a bag without them: the third-party test)
     recorded = json.loads((tmp_path / 'analysis.json').read_text())['custom_data']
-    skip = tuple(k for k in UNRECORDED if f'vla_biped.{k}' not in recorded)
-    _compare_summaries(got, want, skip=skip)      # every other field exactly (bitwise floats)
-    for k in skip:
-        assert got[k] is None
+    assert float(recorded['vla_biped.kpz']) == want['kpz'] and float(recorded['vla_biped.d']) == want['d']
+    _compare_summaries(got, want)                 # every field exactly (bitwise floats)
     assert got['wall_time_s'] is None and got['real_time_factor'] is None
     assert got['simulated_time_s'] > 0
     assert 'case 5' in out and 'cycle:' in out
@@ -142,7 +140,7 @@ def test_interrupted_and_fallen_runs(model, tmp_path, how):
             pytest.skip('this model configuration does not fall within 50 ms under hundredfold gains')
         assert summary['fall_reason']
     s = summary_of(replay(res.bag, model))
-    _compare_summaries(s, dict(summary, settle_time_s=None), skip=UNRECORDED)
+    _compare_summaries(s, dict(summary, settle_time_s=None))
 
 
 # ------------------------------------------------------------------ third party
@@ -210,13 +208,24 @@ def test_floquet_of_a_bag_with_a_known_return_map(model, tmp_path):
                           writer='rosbags')
     st = cycle_stability(replay(tmp_path / 'known', model))
     assert st['n_sections'] == info['steps'] >= 20
-    assert st['transient_steps'] is not None and 0 < st['transient_steps'] < 15
+    # the transient and the spread, from the section states the generator wrote (x* + V M^i e0,
+    # not read back from the bag) and the criterion as the stability report states it: the
+    # first k0 after which every coordinate stays within 10 % of its record-wide standard
+    # deviation of the mean of the states from k0 on; the spread is the RMS distance of those
+    # states from their mean in units of that deviation (the deviations decay as 0.7^i)
+    X = info['sections']
+    sd = X.std(axis=0)
+    k0 = next(k for k in range(len(X) - 3) if np.all(np.abs(X[k:] - X[k:].mean(axis=0)) <= 0.1 * sd))
+    assert 0 < k0 < len(X) // 2
+    assert st['transient_steps'] == k0
+    tail = (X[k0:] - X[k0:].mean(axis=0)) / sd
+    assert st['spread'] == pytest.approx(float(np.sqrt(np.mean(np.sum(tail ** 2, axis=1)))), rel=1e-9)
+    assert st['transient_criterion'].startswith('first step after which every section coordinate stays within 0.1')
     f = st['floquet']
     assert f['dimension'] == 3
     got = np.sort_complex([complex(*m) for m in f['multipliers']])
     assert np.allclose(got, np.sort_complex(lam), atol=1e-8)
     assert st['max_multiplier_modulus'] == pytest.approx(0.7, abs=1e-8) and st['stable'] is True
-    assert 0 < st['spread'] < 0.5
 
 
 def test_few_steps_give_no_number_but_a_reason(rep):

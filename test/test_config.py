@@ -1,6 +1,7 @@
 """Model file loading and validation: every bad input names its field and value."""
 
 import copy
+import dataclasses
 
 import pytest
 import yaml
@@ -26,7 +27,9 @@ def test_default_file_matches_table_one(model):
 
 
 def test_config_is_immutable(model):
-    with pytest.raises(Exception):
+    # ModelConfig is a frozen dataclass: assignment raises the standard library's error (the
+    # project's ConfigError is for bad model files, below), naming the field
+    with pytest.raises(dataclasses.FrozenInstanceError, match="cannot assign to field 'gravity'"):
         model.config.gravity = 1.0
     with pytest.raises(TypeError):
         model.config.links["head"] = None

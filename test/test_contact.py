@@ -244,27 +244,38 @@ def test_energy_books_close_with_input_torque(model, rng):
 
 @pytest.mark.parametrize("new", [Root("right", "toe"), Root("right", "heel"), Root("left", "heel")], ids=str)
 def test_reroot_preserves_poses_velocities_and_energy(model, rng, new):
+    """Poses carry over exactly; so do the angular velocities and every velocity but the
+    vertical velocity of the new pivot, which a tree rooted at a floor contact cannot carry
+    (``lost_pivot_vz``): every link's COM velocity drops by exactly (0, 0, vz), so the
+    rotational energy is kept and the translational one becomes sum m/2 |v - vz e_z|^2.
+    The seeded states have the new pivot moving (|vz| of order 1 m/s), so the lost term is
+    exercised, not skipped."""
     old = model.tree(side="left", pivot="toe")
     nt = model.tree(new)
     q = rng.normal(size=18) * 0.4
     qd = rng.normal(size=18)
     W_p_root = np.array([-0.135, 0.3, 0.0])
     rr = reroot(old, nt, q=q, qd=qd, W_p_root=W_p_root)
+    vz = rr.lost_pivot_vz
+    assert abs(vz) > 0.1
     fa = forward_kinematics(old, q=q, W_p_root=W_p_root)
     fb = forward_kinematics(nt, q=rr.q, W_p_root=rr.W_p_root)
     va = velocities(old, q=q, qd=qd, frames=fa)
     vb = velocities(nt, q=rr.q, qd=rr.qd, frames=fb)
+    lost = np.array([0.0, 0.0, vz])
+    v_kept = np.zeros((18, 3))
     for i in range(1, 18):
         j = nt.body_names.index(old.body_names[i])
         assert np.abs(fa.W_com[i] - fb.W_com[j]).max() < 1e-12
         assert np.abs(fa.W_R[i] - fb.W_R[j]).max() < 1e-12
-        if abs(rr.lost_pivot_vz) < 1e-12:
-            assert np.abs(va.W_v_com[i] - vb.W_v_com[j]).max() < 1e-12
-            assert np.abs(va.W_omega[i] - vb.W_omega[j]).max() < 1e-12
-    if abs(rr.lost_pivot_vz) < 1e-12:
-        ea = link_energies(old, q=q, qd=qd, W_p_root=W_p_root)
-        eb = link_energies(nt, q=rr.q, qd=rr.qd, W_p_root=rr.W_p_root)
-        assert eb.E_k + eb.E_v == pytest.approx(ea.E_k + ea.E_v, rel=1e-13)
+        assert np.abs(va.W_omega[i] - vb.W_omega[j]).max() < 1e-12
+        assert np.abs((va.W_v_com[i] - lost) - vb.W_v_com[j]).max() < 1e-12
+        v_kept[i] = va.W_v_com[i] - lost
+    ea = link_energies(old, q=q, qd=qd, W_p_root=W_p_root)
+    eb = link_energies(nt, q=rr.q, qd=rr.qd, W_p_root=rr.W_p_root)
+    assert eb.E_k == pytest.approx(ea.E_k, rel=1e-13)
+    assert eb.E_v == pytest.approx(0.5 * float(np.sum(old.mass * np.einsum("ni,ni->n", v_kept, v_kept))), rel=1e-13)
+    assert eb.E_p == pytest.approx(ea.E_p, rel=1e-13, abs=1e-12)
 
 
 def test_reroot_with_sticking_pivot_is_exact(model, rng):

@@ -111,19 +111,62 @@ def test_feedforward_scales_with_d_and_signs_flip_each_term(model):
         assert np.array_equal(c[others], a[others])
 
 
-def test_feedforward_torques_move_their_joints(model):
-    """Each term alone, applied to the robot from rest with the support foot locked,
-    accelerates its own joint in its sign's direction (the isolation check of the issue)."""
-    from biped_sim.dynamics import LOCK_SURFACE, Dynamics
-    from biped_sim.plant import initial_state
-    root, q, qd, _ = initial_state(model)
-    d = Dynamics(model.tree(root))
-    g0 = d.forward_dynamics(q=q, qd=qd, tau=np.zeros(18), locked=LOCK_SURFACE)
-    for idx in (2, 3, 5, 6, 7, 8):
-        tau = np.zeros(18)
-        tau[idx] = 10.0
-        acc = d.forward_dynamics(q=q, qd=qd, tau=tau, locked=LOCK_SURFACE) - g0
-        assert acc[idx] > 0.0
+def test_feedforward_follows_eqs_18_to_23_at_known_phases(model):
+    """feedforward_torque against the paper's Eqs. 18-23 at phases where each waveform has a
+    known value (zero, crest, trough, the cosine's start), with the paper's amplitudes
+    (config/model.yaml: A_t2 = 10, A_t3 = 10, A_t51 = 20, A_t52 = 15, A_t6 = 20,
+    A_t71 = 60, A_t72 = 40, A_t73 = 0, A_w8 = 50 N m) written out here, not read from the
+    code: tau_t2 = D A sin, tau_t3 and tau_t6 = D(-A + A sin) (never positive, -D A at the
+    zero phase, 0 at the crest, -2 D A at the trough), tau_t5 = D A cos (A_t51 before
+    t = 1 s, A_t52 from then), tau_t7 by the three cases of Eq. 22, tau_w8 = +-D A sin by
+    the support side (Eq. 23); every other coordinate carries nothing."""
+    cfg = with_choices(model.config, sign_t2=1, sign_t3=1, sign_t5=1, sign_t6=1, sign_t7=1, sign_w8=1)
+    p = control_params(cfg, case=3)            # D = 1.2
+    D = 1.2
+    assert p.d == D
+    f = p.ff
+
+    def ff(s, *, t=None, q7=0.0, floating=True, side="right"):
+        t2 = 0.5
+        tau = feedforward_torque(t=t2 + s if t is None else t, t2=t2 if t is None else t - s, q7=q7,
+                                 free_floating=floating, support_side=side, params=p)
+        assert tau.shape == (18,) and tau.dtype == float
+        assert np.all(tau[[0, 1, 4] + list(range(9, 18))] == 0.0)
+        return tau
+
+    quarter = lambda w: (math.pi / 2) / w          # the sine's crest
+    # Eq. 18: 0 at the exchange, +D A_t2 a quarter period later, -D A_t2 three quarters later
+    assert ff(0.0)[2] == 0.0
+    assert ff(quarter(f["w_t2"]))[2] == pytest.approx(D * 10.0, rel=1e-12)
+    assert ff(3 * quarter(f["w_t2"]))[2] == pytest.approx(-D * 10.0, rel=1e-12)
+    # Eqs. 19 and 21: -D A at the exchange, 0 at the crest, -2 D A at the trough, never > 0
+    for idx, w, A in ((3, f["w_t3"], 10.0), (6, f["w_t6"], 20.0)):
+        assert ff(0.0)[idx] == pytest.approx(-D * A, rel=1e-12)
+        assert ff(quarter(w))[idx] == pytest.approx(0.0, abs=1e-12)
+        assert ff(3 * quarter(w))[idx] == pytest.approx(-2 * D * A, rel=1e-12)
+        assert max(ff(s)[idx] for s in np.linspace(0, 4 * quarter(w), 41)) <= 1e-12
+    # Eq. 20: D A cos, the amplitude and frequency switched at the absolute time t = 1 s
+    assert ff(0.0, t=0.9)[5] == pytest.approx(D * 20.0, rel=1e-12)
+    assert ff(0.0, t=1.0)[5] == pytest.approx(D * 15.0, rel=1e-12)
+    assert ff(quarter(f["w_t51"]), t=0.95)[5] == pytest.approx(0.0, abs=1e-12)
+    assert ff(quarter(f["w_t52"]), t=1.5)[5] == pytest.approx(0.0, abs=1e-12)
+    assert ff(2 * quarter(f["w_t52"]), t=1.5)[5] == pytest.approx(-D * 15.0, rel=1e-12)
+    # Eq. 22: floating with q7 <= 0.6 -> +D A_t71; contacting with q7 >= 0.35 -> -D A_t72;
+    # otherwise D A_t73 (= 0)
+    assert ff(0.2, q7=0.6, floating=True)[7] == pytest.approx(D * 60.0, rel=1e-12)
+    assert ff(0.2, q7=0.61, floating=True)[7] == 0.0
+    assert ff(0.2, q7=0.35, floating=False)[7] == pytest.approx(-D * 40.0, rel=1e-12)
+    assert ff(0.2, q7=0.34, floating=False)[7] == 0.0
+    # Eq. 23: + on the right foot, - on the left, crest D A_w8
+    s8 = quarter(f["w_w8"])
+    assert ff(s8, side="right")[8] == pytest.approx(D * 50.0, rel=1e-12)
+    assert ff(s8, side="left")[8] == pytest.approx(-D * 50.0, rel=1e-12)
+    # the signs of the open choices flip their own term only
+    for name, idx, s in (("sign_t2", 2, 0.1), ("sign_t5", 5, 0.1), ("sign_w8", 8, 0.1)):
+        q = control_params(with_choices(cfg, **{name: -1}), case=3)
+        a = ff(s)
+        b = feedforward_torque(t=0.5 + s, t2=0.5, q7=0.0, free_floating=True, support_side="right", params=q)
+        assert b[idx] == -a[idx] != 0.0
 
 
 def test_bad_gains_and_cases(model):

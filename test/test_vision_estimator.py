@@ -181,6 +181,24 @@ def test_convergence_basin(y):
 # --------------------------------------------------------------------------- (d) lost
 
 
+def _in_view_by_hand(W_p_H, yaw_deg):
+    """How many board points a 640 x 480 pinhole (f = 400 px, centre (320, 240), near 0.05 m;
+    the defaults of PinholeCamera) at the head centre sees, the head turned by ``yaw_deg``
+    about world z: written out here from the camera model (optical axis the head's forward
+    +y, image x its +x, image y its -z), not with the package's projection."""
+    c, s_ = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    fwd, right, down = np.array([-s_, c, 0.0]), np.array([c, s_, 0.0]), np.array([0.0, 0.0, -1.0])
+    n = 0
+    for P in TARGET.W_p:
+        d = P - np.asarray(W_p_H, float)
+        z = d @ fwd
+        if z <= 0.05:
+            continue
+        u, v = 320.0 + 400.0 * (d @ right) / z, 240.0 + 400.0 * (d @ down) / z
+        n += (0.0 <= u < 640.0) and (0.0 <= v < 480.0)
+    return n
+
+
 @pytest.mark.parametrize("W_p_H, yaw_deg, n_seen", [
     ([0.0, 3.5, 1.58], 0.0, 0),    # walked past the board
     ([0.0, 0.0, 1.58], 90.0, 0),   # looking sideways
@@ -189,6 +207,7 @@ def test_convergence_basin(y):
 def test_out_of_view_is_lost_with_a_reason(W_p_H, yaw_deg, n_seen):
     W_R_H = so3_exp(w=[0.0, 0.0, np.deg2rad(yaw_deg)])
     frame = simulate_frame(W_R_H=W_R_H, W_p_H=W_p_H, rng=np.random.default_rng(0), pixel_noise_px=0.5)
+    assert n_seen == _in_view_by_hand(W_p_H, yaw_deg)       # the parameter's count, derived
     assert frame.n_points == n_seen
     est = _estimate(frame, W_R_H, np.asarray(W_p_H, float), 0.5)
     assert est.lost and not est.converged
@@ -200,7 +219,7 @@ def test_out_of_view_is_lost_with_a_reason(W_p_H, yaw_deg, n_seen):
 def test_minimum_number_of_points_is_configurable():
     W_p_H = np.array([0.0, 2.5, 1.58])
     frame = simulate_frame(W_R_H=np.eye(3), W_p_H=W_p_H, rng=np.random.default_rng(0), pixel_noise_px=0.0)
-    assert frame.n_points == 8
+    assert frame.n_points == 8 == _in_view_by_hand(W_p_H, 0.0)    # 0.5 m short of the board
     assert not _estimate(frame, np.eye(3), W_p_H + 0.01, 0.0).lost
     est = _estimate(frame, np.eye(3), W_p_H, 0.0, min_points=10)
     assert est.lost and "8 visible < min_points 10" in est.reason
@@ -325,10 +344,16 @@ def test_noisy_tracking_warm_starts_and_is_lost_after_walking_past_the_board():
         est = hpe.update(t_ns=t, W_R_H_true=np.eye(3), W_p_H_true=p)
         if est is not None:
             results.append(est)
-    assert len(results) == 399
+    # frame k is captured at k / 100 Hz and available 20 ms later (the defaults); with 5 ms
+    # steps every frame is seen, the last one available by t = 4 s being floor((4 - 0.02) * 100)
+    assert len(results) == math.floor((4.0 - 0.02) * 100.0) + 1 == 399
     good = [r for r in results if not r.lost]
     lost = [r for r in results if r.lost]
-    assert all(r.iterations <= 6 for r in good)
+    # warm started from the last estimate, 1 cm behind at 1 m/s (plus the noise's wander of a
+    # few mm), Gauss-Newton converges quadratically: the error squares from ~1e-2 to below the
+    # 1e-10 step tolerance in about 4 iterations, one more to see the step vanish; 6 leaves one
+    # of margin and stays far from the 20 (max_iter) a solve that does not converge would use
+    assert all(2 <= r.iterations <= 6 for r in good)
     assert max(r.t_ns for r in good) < min(r.t_ns for r in lost)  # in view until ~0.45 m short of it
     assert 2.5e9 < min(r.t_ns for r in lost) < 2.7e9
     assert all(r.reason.startswith("too few points") for r in lost)

@@ -185,4 +185,10 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
             msgs += 8
     finally:
         close()
-    return {'multipliers': lam, 'steps': steps, 'periods': n_per, 'M': M, 'messages_approx': msgs}
+    # the section states written at the exchanges (q8, q8_dot, q4, q5, q4_dot, q5_dot), from
+    # the construction itself: x* + V M^i e0, i = 1..steps
+    x_star = np.array([x_star_q[8], x_star_qd[8], x_star_q[4], x_star_q[5], x_star_qd[4], x_star_qd[5]])
+    e0_ = np.asarray(e0, float) if e0 is not None else np.ones(d)
+    sections = np.array([x_star + V @ (np.linalg.matrix_power(M, i) @ e0_) for i in range(1, steps + 1)])
+    return {'multipliers': lam, 'steps': steps, 'periods': n_per, 'M': M, 'V': V, 'sections': sections,
+            'messages_approx': msgs}
