@@ -31,6 +31,7 @@ from io import BytesIO
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
+import numba as nb
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -42,7 +43,6 @@ from biped_sim.errors import BipedSimError
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 COMPRESSIONS = ('', 'none', 'zstd', 'lz4')
-_U8Q = struct.Struct('<BQ').unpack_from
 _LOOSE_FLUSH = 1 << 20           # bytes of unchunked messages handed on together
 
 
@@ -61,10 +61,18 @@ class BagFiles:
     missing_before: Optional[int] = None
 
 
+def _yaml_loader():
+    import yaml
+    return getattr(yaml, 'CSafeLoader', yaml.SafeLoader)     # libyaml where built: 10x faster
+
+
+YAML_LOADER = _yaml_loader()
+
+
 def _read_metadata_yaml(path: Path) -> Optional[dict]:
     import yaml
     try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        doc = yaml.load(path.read_text(encoding='utf-8'), Loader=YAML_LOADER)
         return doc['rosbag2_bagfile_information']
     except (OSError, KeyError, TypeError, yaml.YAMLError):
         return None
@@ -185,28 +193,60 @@ def _record_of(cls, body: bytes):
     return cls.read(ReadDataStream(BytesIO(body)))
 
 
-def chunk_message_offsets(buf: bytes, on_record: Optional[Callable[[int, bytes], None]] = None) -> np.ndarray:
-    """Offsets of the Message records in a decompressed chunk's records (the fast path; see
-    the module doc); every other record is handed to ``on_record(opcode, body)``.  A record
-    that overruns the chunk, or bytes left that are no record, raise ValueError."""
-    offs: List[int] = []
-    add = offs.append
-    q, L = 0, len(buf)
+@nb.njit(cache=True, nogil=True)
+def _walk_records(b8):
+    """(start offsets, opcodes) of the records tiling ``b8``, and the offset where the
+    tiling fails (-1: it covers the buffer)."""
+    L = b8.shape[0]
+    cap = max(16, L // 30)
+    offs = np.empty(cap, np.int64)
+    ops = np.empty(cap, np.uint8)
+    n = 0
+    q = 0
     while q < L:
         if q + 9 > L:
-            raise ValueError(f'{L - q} byte(s) at the end of the chunk are no record')
-        op, ln = _U8Q(buf, q)
-        end = q + 9 + ln
-        if end > L:
-            raise ValueError(f'a record (opcode 0x{op:02x}) overruns its chunk at offset {q}')
-        if op == 5:
-            if ln < 22:
-                raise ValueError(f'a message record of {ln} bytes at offset {q}')
-            add(q)
-        elif on_record is not None:
-            on_record(op, buf[q + 9:end])
-        q = end
-    return np.asarray(offs, dtype=np.int64)
+            return offs[:n], ops[:n], q
+        ln = np.int64(0)
+        for k in range(8):
+            ln |= np.int64(b8[q + 1 + k]) << (8 * k)
+        if ln < 0 or ln > L - q - 9:
+            return offs[:n], ops[:n], q
+        if n == cap:
+            cap *= 2
+            o2 = np.empty(cap, np.int64)
+            p2 = np.empty(cap, np.uint8)
+            o2[:n] = offs[:n]
+            p2[:n] = ops[:n]
+            offs, ops = o2, p2
+        offs[n] = q
+        ops[n] = b8[q]
+        n += 1
+        q += 9 + ln
+    return offs[:n], ops[:n], np.int64(-1)
+
+
+def chunk_message_offsets(buf: bytes, on_record: Optional[Callable[[int, bytes], None]] = None) -> np.ndarray:
+    """Offsets of the Message records in a decompressed chunk's records (the fast path; see
+    the module doc); every other record, in order, is handed to ``on_record(opcode, body)``
+    first.  A record that overruns the chunk, or bytes left that are no record, raise
+    ValueError."""
+    b8 = np.frombuffer(buf, np.uint8)
+    offs, ops, bad = _walk_records(b8)
+    if bad >= 0:
+        if bad + 9 > len(buf):
+            raise ValueError(f'{len(buf) - bad} byte(s) at the end of the chunk are no record')
+        raise ValueError(f'a record (opcode 0x{buf[bad]:02x}) overruns its chunk at offset {bad}')
+    is_msg = ops == 5
+    if on_record is not None and not is_msg.all():
+        for q in offs[~is_msg].tolist():
+            ln = int.from_bytes(buf[q + 1:q + 9], 'little')
+            on_record(buf[q], buf[q + 9:q + 9 + ln])
+    m = offs[is_msg]
+    if len(m):
+        ln = b8[(m + 1)[:, None] + np.arange(8)].copy().view('<u8')[:, 0]
+        if np.any(ln < 22):
+            raise ValueError(f'a message record of {int(ln.min())} bytes at offset {int(m[np.argmin(ln)])}')
+    return m
 
 
 @dataclass(frozen=True)

@@ -139,10 +139,15 @@ def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: T
         fl0 = int(flen[i0])
         end0 = max(o + nb for o, nb in regions + [(d, 8 * c) for _cp, d, c in arrays])
         same = todo[(flen[todo] == fl0) & (DL[todo] >= end0)]
-        sig_ok = np.ones(len(same), bool)
+        # the layout's bytes (not the padding between them) equal the template's: one gather
+        lo = regions[0][0]
+        hi = max(o + nb for o, nb in regions)
+        mask = np.zeros(hi - lo, bool)
         for off, nb_ in regions:
-            blk = _gather(buf8, D[same], off, nb_)
-            sig_ok &= np.all(blk == np.frombuffer(msg0, np.uint8, nb_, off)[None, :], axis=1)
+            mask[off - lo:off - lo + nb_] = True
+        idx_ = np.nonzero(mask)[0] + lo
+        blk = buf8[D[same][:, None] + idx_[None, :]]
+        sig_ok = np.all(blk == np.frombuffer(msg0, np.uint8)[idx_][None, :], axis=1)
         grp = same[sig_ok]
         idx = {nm: i for i, nm in enumerate(names)}
         cols = [idx.get(w, -1) for w in want]
@@ -155,9 +160,10 @@ def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: T
                     out[grp, j] = blk[:, cj]
         if frames:
             if fl0 > 1:
-                raw = _gather(buf8, D[grp], 16, fl0 - 1)
-                uniq, inv = np.unique(raw, axis=0, return_inverse=True)
-                texts = [bytes(u).decode('utf-8', 'replace') for u in uniq]
+                raw = np.ascontiguousarray(_gather(buf8, D[grp], 16, fl0 - 1))
+                # one fixed-width bytes item per row: a 1-D unique (rows of uint8 sort slowly)
+                uniq, inv = np.unique(raw.view(f'S{fl0 - 1}')[:, 0], return_inverse=True)
+                texts = [u.decode('utf-8', 'replace') for u in uniq.tolist()]
                 for k, g in zip(np.ravel(inv), grp):
                     frame_ids[g] = texts[k]
         done = np.zeros(n, bool)

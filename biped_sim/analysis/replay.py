@@ -56,7 +56,7 @@ from biped_control.loop import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY,
     L_Q, L_Q8, L_QD8, L_ROOT, L_SIDE, L_T, L_WAISTZ, FREE_CONTACT, SUPPORT_CONTACT
 from biped_sim.nodes import topics as T
 
-from .bagfiles import BagError, McapScan, resolve_bag
+from .bagfiles import YAML_LOADER, BagError, McapScan, resolve_bag
 from .cdr import CdrError, decode_joint_state, decode_joint_states, decode_pose_stamped, deserialize, stamps
 from .pelvis import ROOT_CODE, ROOTS, TreeMaps
 
@@ -346,7 +346,7 @@ class BagReader:
         if text:
             import yaml
             try:
-                doc = yaml.safe_load(text) or {}
+                doc = yaml.load(text, Loader=YAML_LOADER) or {}
                 doc = doc.get('rosbag2_bagfile_information', doc)
                 self._mcap_meta_custom.update(doc.get('custom_data') or {})
             except (yaml.YAMLError, AttributeError, TypeError):
