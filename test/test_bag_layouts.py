@@ -26,7 +26,6 @@ from biped_sim.analysis.cdr import decode_joint_states, decode_pose_stamped, des
 from biped_sim.analysis.replay import MissingTopicsError, replay
 from biped_sim.analysis.report import summary_of
 from biped_sim.cli import main
-from biped_sim.nodes import topics as T
 from biped_sim.nodes.graph import run_graph
 from biped_sim.nodes.wire import SERIALIZERS, Wire
 from biped_sim.ros.messages import typestore

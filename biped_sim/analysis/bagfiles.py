@@ -14,9 +14,10 @@ record may stand anywhere before its channel's first message (an earlier chunk, 
 level).  Message Index records are not needed: each chunk's records are walked.
 
 The one fast path is :func:`chunk_message_offsets`, the walk over a decompressed chunk's
-records (one ``struct`` unpack per record instead of one record object per message); the
-test suite checks on every layout of its corpus that it finds the same messages, channels
-and schemas as the library's :func:`mcap.stream_reader.breakup_chunk`.
+records (a compiled loop over the record headers, :mod:`.chunkwalk`, instead of one Python
+record object per message); the test suite checks on every layout of its corpus and on
+rosbag2's bags that it finds the same messages, channels and schemas as the library's
+:func:`mcap.stream_reader.breakup_chunk`.
 
 What cannot be read is reported, never skipped in silence: a file that ends early (no
 footer, a partial record or chunk), a damaged chunk (bad CRC, wrong size, unknown
@@ -31,7 +32,6 @@ from io import BytesIO
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
-import numba as nb
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -40,6 +40,8 @@ from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.data_stream import ReadDataStream
 
 from biped_sim.errors import BipedSimError
+
+from .chunkwalk import walk_records
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 COMPRESSIONS = ('', 'none', 'zstd', 'lz4')
@@ -193,45 +195,13 @@ def _record_of(cls, body: bytes):
     return cls.read(ReadDataStream(BytesIO(body)))
 
 
-@nb.njit(cache=True, nogil=True)
-def _walk_records(b8):
-    """(start offsets, opcodes) of the records tiling ``b8``, and the offset where the
-    tiling fails (-1: it covers the buffer)."""
-    L = b8.shape[0]
-    cap = max(16, L // 30)
-    offs = np.empty(cap, np.int64)
-    ops = np.empty(cap, np.uint8)
-    n = 0
-    q = 0
-    while q < L:
-        if q + 9 > L:
-            return offs[:n], ops[:n], q
-        ln = np.int64(0)
-        for k in range(8):
-            ln |= np.int64(b8[q + 1 + k]) << (8 * k)
-        if ln < 0 or ln > L - q - 9:
-            return offs[:n], ops[:n], q
-        if n == cap:
-            cap *= 2
-            o2 = np.empty(cap, np.int64)
-            p2 = np.empty(cap, np.uint8)
-            o2[:n] = offs[:n]
-            p2[:n] = ops[:n]
-            offs, ops = o2, p2
-        offs[n] = q
-        ops[n] = b8[q]
-        n += 1
-        q += 9 + ln
-    return offs[:n], ops[:n], np.int64(-1)
-
-
 def chunk_message_offsets(buf: bytes, on_record: Optional[Callable[[int, bytes], None]] = None) -> np.ndarray:
     """Offsets of the Message records in a decompressed chunk's records (the fast path; see
     the module doc); every other record, in order, is handed to ``on_record(opcode, body)``
     first.  A record that overruns the chunk, or bytes left that are no record, raise
     ValueError."""
     b8 = np.frombuffer(buf, np.uint8)
-    offs, ops, bad = _walk_records(b8)
+    offs, ops, bad = walk_records(b8)
     if bad >= 0:
         if bad + 9 > len(buf):
             raise ValueError(f'{len(buf) - bad} byte(s) at the end of the chunk are no record')

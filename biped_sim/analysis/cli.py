@@ -15,6 +15,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -88,6 +89,27 @@ def incomplete_warnings(rep) -> list:
     return out
 
 
+def progress_printer(stream=None, *, min_bytes: int = 8 << 20):
+    """A replay progress callback: percentage of the bag read and simulated time reached
+    (only for bags of at least ``min_bytes``), on ``stream`` (default: the stderr of the call)."""
+    stream = sys.stderr if stream is None else stream
+    tty = stream.isatty()
+    state = {'last': -1.0}
+
+    def cb(done: int, total: int, t_ns: Optional[int]):
+        if total < min_bytes:
+            return
+        pct = 100.0 * done / total if total else 100.0
+        if not tty and pct - state['last'] < 20 and pct < 100:
+            return
+        state['last'] = pct
+        t = '' if t_ns is None else f', t = {t_ns * 1e-9:7.2f} s'
+        msg = f'  reading bag: {pct:5.1f} % ({done / 1e6:.1f} / {total / 1e6:.1f} MB){t}'
+        stream.write(('\r' + msg + ('\n' if pct >= 100 else '')) if tty else msg + '\n')
+        stream.flush()
+    return cb
+
+
 # --------------------------------------------------------------------------- analyze
 
 
@@ -101,7 +123,7 @@ def _analyze_args(p):
 @command("analyze", "evaluate a recorded bag: the walk summary, cycle stability (Floquet) and plots",
          _analyze_args)
 def cmd_analyze(args) -> int:
-    from .replay import BagError, progress_printer, replay
+    from .replay import BagError, replay
     from .report import write_report
 
     bag = Path(args.bag)
@@ -153,7 +175,7 @@ def _is_bag(p: Path) -> bool:
 
 
 def _from_bag(p: Path, model, quiet: bool):
-    from .replay import progress_printer, replay
+    from .replay import replay
     from .report import cycle_stability, series_of, summary_of
 
     rep = replay(p, model, progress=None if quiet else progress_printer())

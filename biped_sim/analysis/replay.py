@@ -44,7 +44,6 @@ Bad input
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +54,7 @@ import numpy as np
 from biped_control.loop import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY, L_PIN, L_PIVTOE, L_PPOS, \
     L_Q, L_Q8, L_QD8, L_ROOT, L_SIDE, L_T, L_WAISTZ, FREE_CONTACT, SUPPORT_CONTACT
 from biped_sim.nodes import topics as T
+from biped_sim.tree import Root
 
 from .bagfiles import YAML_LOADER, BagError, McapScan, resolve_bag
 from .cdr import CdrError, decode_joint_state, decode_joint_states, decode_pose_stamped, deserialize, stamps
@@ -771,26 +771,6 @@ class BagReader:
 
 
 
-def progress_printer(stream=sys.stderr, *, min_bytes: int = 8 << 20):
-    """A replay progress callback: percentage of the bag read and simulated time reached
-    (only for bags of at least ``min_bytes``)."""
-    tty = stream.isatty()
-    state = {'last': -1.0}
-
-    def cb(done: int, total: int, t_ns: Optional[int]):
-        if total < min_bytes:
-            return
-        pct = 100.0 * done / total if total else 100.0
-        if not tty and pct - state['last'] < 20 and pct < 100:
-            return
-        state['last'] = pct
-        t = '' if t_ns is None else f', t = {t_ns * 1e-9:7.2f} s'
-        msg = f'  reading bag: {pct:5.1f} % ({done / 1e6:.1f} / {total / 1e6:.1f} MB){t}'
-        stream.write(('\r' + msg + ('\n' if pct >= 100 else '')) if tty else msg + '\n')
-        stream.flush()
-    return cb
-
-
 def replay(path, model=None, *, progress=None) -> Replay:
     """Read a bag (directory or .mcap) in one streaming pass; see the module doc."""
     return BagReader(path, model, progress=progress).run()
@@ -799,5 +779,5 @@ def replay(path, model=None, *, progress=None) -> Replay:
 
 __all__ = ['replay', 'BagReader', 'Replay', 'ReadInfo', 'BagEvent', 'ExchangeState', 'BagError',
            'MissingTopicsError', 'REQUIRED_TOPICS', 'NONEMPTY_TOPICS', 'OPTIONAL_TOPICS', 'resolve_bag', 'mode_code_of',
-           'decode_joint_states', 'decode_pose_stamped', 'TreeMaps', 'ROOTS', 'progress_printer', 'LOG_COLS',
+           'decode_joint_states', 'decode_pose_stamped', 'TreeMaps', 'ROOTS', 'LOG_COLS',
            'QLOG_EVERY']
