@@ -147,7 +147,13 @@ def test_split_bag_with_renumbered_channels_gives_the_unsplit_result(model, walk
     assert len(rep.read.files) == 3
 
 
-def test_messages_shuffled_within_a_window_give_the_same_result(model, walk, tmp_path):
+@pytest.mark.parametrize('emit_block', [8192, 64])
+def test_messages_shuffled_within_a_window_give_the_same_result(model, walk, tmp_path, monkeypatch, emit_block):
+    """Also with the states paired in small blocks (64: many pairings during the read, where
+    the reorder window of the pairing horizon matters; the default pairs this short bag at
+    its end)."""
+    import biped_sim.analysis.replay as R
+    monkeypatch.setattr(R, 'EMIT_BLOCK', emit_block)
     f = _write(tmp_path / 'shuffled.mcap', _shuffle_within(walk['msgs'], 40), chunk_size=8 << 10)
     rep = replay(f, model)
     _same(rep, walk['rep'])

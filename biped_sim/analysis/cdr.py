@@ -113,6 +113,35 @@ def _f64_block(buf8, D, off, count):
     return out
 
 
+def _same_bytes(buf8: np.ndarray, A: np.ndarray, tmpl: bytes, mask: np.ndarray) -> np.ndarray:
+    """For each start in A: do the bytes ``buf8[a:a + len(tmpl)]`` equal ``tmpl`` where
+    ``mask`` is set?  Compared as 64-bit words (one view of the buffer per alignment
+    residue, masked), 8 times fewer gathered indices than bytes."""
+    nb_ = len(tmpl)
+    nw = (nb_ + 7) // 8
+    pad = nw * 8 - nb_
+    t64 = np.frombuffer(tmpl + b'\0' * pad, '<u8')
+    m64 = np.frombuffer(np.concatenate((np.where(mask, 0xFF, 0).astype(np.uint8), np.zeros(pad, np.uint8))).tobytes(),
+                        '<u8')
+    ok = np.zeros(len(A), bool)
+    buf = buf8.base if isinstance(buf8.base, (bytes, bytearray, memoryview)) else buf8
+    res = A & 7
+    for r in np.unique(res):
+        g = np.nonzero(res == r)[0]
+        cnt = (len(buf8) - int(r)) // 8
+        w0 = (A[g] - r) >> 3
+        inb = w0 + nw <= cnt
+        if inb.any():
+            v = np.frombuffer(buf, '<u8', count=cnt, offset=int(r))
+            words = v[w0[inb][:, None] + np.arange(nw)[None, :]]
+            ok[g[inb]] = np.all(((words ^ t64) & m64) == 0, axis=1)
+        for k in g[~inb]:           # at the very end of the buffer: bytes
+            a = int(A[k])
+            seg = buf8[a:a + nb_]
+            ok[k] = len(seg) == nb_ and bool(np.all((seg == np.frombuffer(tmpl, np.uint8)) | ~mask))
+    return ok
+
+
 def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: Tuple[str, ...],
                         *, frames: bool = False):
     """Bulk decode of CDR JointStates at data offsets D (lengths DL): stamps (n,), position,
@@ -145,19 +174,22 @@ def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: T
         mask = np.zeros(hi - lo, bool)
         for off, nb_ in regions:
             mask[off - lo:off - lo + nb_] = True
-        idx_ = np.nonzero(mask)[0] + lo
-        blk = buf8[D[same][:, None] + idx_[None, :]]
-        sig_ok = np.all(blk == np.frombuffer(msg0, np.uint8)[idx_][None, :], axis=1)
+        sig_ok = _same_bytes(buf8, D[same] + lo, msg0[lo:hi], mask)
         grp = same[sig_ok]
         idx = {nm: i for i, nm in enumerate(names)}
         cols = [idx.get(w, -1) for w in want]
-        for out, (_cp, off, c) in zip((pos, vel, eff), arrays):
-            if c != len(names) or c == 0:
-                continue
-            blk = _f64_block(buf8, D[grp], off, c)
-            for j, cj in enumerate(cols):
-                if cj >= 0:
-                    out[grp, j] = blk[:, cj]
+        used = [(out, off, c) for out, (_cp, off, c) in zip((pos, vel, eff), arrays) if c == len(names) and c]
+        if used:
+            # the arrays of one layout lie at fixed distances: one gather of the words from
+            # the first to the end of the last when those distances are whole words
+            base = used[0][1]
+            one = all((off - base) % 8 == 0 for _o, off, _c in used)
+            span = _f64_block(buf8, D[grp], base, (used[-1][1] + 8 * used[-1][2] - base) // 8) if one else None
+            sel = np.array([cj for cj in cols if cj >= 0], dtype=np.int64)
+            dst = [j for j, cj in enumerate(cols) if cj >= 0]
+            for out, off, c in used:
+                blk = span[:, (off - base) // 8:(off - base) // 8 + c] if one else _f64_block(buf8, D[grp], off, c)
+                out[np.ix_(grp, dst)] = blk[:, sel]
         if frames:
             if fl0 > 1:
                 raw = np.ascontiguousarray(_gather(buf8, D[grp], 16, fl0 - 1))

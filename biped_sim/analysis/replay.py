@@ -64,6 +64,9 @@ LOG_COLS = L_ROOT + 3            # the 16 log columns a replay rebuilds (LOG_NAM
 QLOG_EVERY = 50                  # periods between rows of the tree-coordinate log (stick figures)
 #: how far (header stamps) a full-rate message may come after later ones and still be used
 REORDER_WINDOW_NS = 100_000_000
+#: states gathered before they are paired and turned into log rows (the kinematics are
+#: vectorised over them: fewer, larger batches)
+EMIT_BLOCK = 8192
 
 #: topics the summary cannot do without
 REQUIRED_TOPICS = ('/clock', '/joint_states', '/support/joint_states', '/energy', '/gait/footstep',
@@ -107,7 +110,7 @@ class ReadInfo:
     counts: Dict[str, int] = field(default_factory=dict)
     types: Dict[str, str] = field(default_factory=dict)
     dropped_states: int = 0           #: full-rate states without their partner topic
-    out_of_order: int = 0             #: states older than (or as old as) one already paired: not used
+    out_of_order: int = 0             #: full-rate messages too late to be placed (REORDER_WINDOW_NS): not used
     duplicates: int = 0               #: messages recorded twice (the copies are not used)
     log_time_disorder: int = 0        #: messages logged before an earlier one of their topic (used)
     missing_files: List[str] = field(default_factory=list)
@@ -118,8 +121,8 @@ class ReadInfo:
         """What the bag holds and the analysis could not use (besides a stop)."""
         out = []
         if self.out_of_order:
-            out.append(f'{self.out_of_order} state message(s) out of order (older than a state already '
-                       'paired) were not used')
+            out.append(f'{self.out_of_order} state message(s) out of order (more than '
+                       f'{REORDER_WINDOW_NS * 1e-9:g} s of stamps older than one before them) were not used')
         if self.duplicates:
             out.append(f'{self.duplicates} duplicate message(s) (the same stamp or the same record twice) '
                        'were not used')
@@ -250,25 +253,48 @@ class _Growing:
 
 
 class _Stream:
-    """Not yet paired full-rate rows of one topic, by stamp (a stamp twice: the copy is
-    counted in ``duplicates`` and left out)."""
+    """Not yet paired full-rate rows of one topic, kept in the blocks they came in and put
+    in stamp order when taken (a stamp twice: the copy is counted in ``duplicates`` and
+    left out)."""
 
     def __init__(self):
-        self.st = np.zeros(0, np.int64)
-        self.cols: Dict[str, np.ndarray] = {}
+        self.blocks: List[Tuple[np.ndarray, Dict[str, np.ndarray]]] = []
+        self.pending = 0
         self.max_seen: Optional[int] = None
         self.present = False
         self.duplicates = 0
+        self.late = 0            #: rows more than REORDER_WINDOW_NS older than a stamp before them
 
     def add(self, st, **cols):
+        """Rows in arrival (log-time) order; those more than REORDER_WINDOW_NS older than a
+        stamp that came before them are counted in ``late`` and left out, whatever the
+        chunking, so what is used does not depend on the layout."""
         if not len(st):
             return
         self.present = True
-        m = int(st.max())
-        self.max_seen = m if self.max_seen is None else max(self.max_seen, m)
-        if self.cols:
-            st = np.concatenate((self.st, st))
-            cols = {k: np.concatenate((self.cols[k], v)) for k, v in cols.items()}
+        prev = self.max_seen
+        run = np.maximum.accumulate(st if prev is None else np.concatenate(([prev], st)))
+        before = run[:-1] if prev is not None else np.concatenate((st[:1], run[:-1]))
+        late = st < before - REORDER_WINDOW_NS
+        if late.any():
+            self.late += int(np.sum(late))
+            st = st[~late]
+            cols = {k: v[~late] for k, v in cols.items()}
+        self.max_seen = int(run[-1])
+        if not len(st):
+            return
+        self.blocks.append((st, cols))
+        self.pending += len(st)
+
+    def take_upto(self, h):
+        """Remove and return the rows with stamp <= h (all with h None), in stamp order."""
+        if not self.blocks:
+            return np.zeros(0, np.int64), {}
+        if len(self.blocks) == 1:
+            st, cols = self.blocks[0]
+        else:
+            st = np.concatenate([b[0] for b in self.blocks])
+            cols = {k: np.concatenate([b[1][k] for b in self.blocks]) for k in self.blocks[0][1]}
         if len(st) > 1 and np.any(st[1:] <= st[:-1]):
             o = np.argsort(st, kind='stable')
             st = st[o]
@@ -278,14 +304,10 @@ class _Stream:
                 self.duplicates += int(np.sum(~keep))
                 st = st[keep]
                 cols = {k: v[keep] for k, v in cols.items()}
-        self.st, self.cols = st, cols
-
-    def take_upto(self, h):
-        """Remove and return the rows with stamp <= h."""
-        k = int(np.searchsorted(self.st, h, side='right')) if h is not None else len(self.st)
-        out = (self.st[:k], {c: v[:k] for c, v in self.cols.items()})
-        self.st = self.st[k:]
-        self.cols = {c: v[k:] for c, v in self.cols.items()}
+        k = int(np.searchsorted(st, h, side='right')) if h is not None else len(st)
+        out = (st[:k], {c: v[:k] for c, v in cols.items()})
+        self.blocks = [(st[k:], {c: v[k:] for c, v in cols.items()})] if k < len(st) else []
+        self.pending = len(st) - k
         return out
 
 
@@ -393,7 +415,8 @@ class BagReader:
         rare.sort(key=lambda r: r[0])
         for lt_, topic, typ, raw in rare:
             self._rare(lt_, topic, typ, raw)
-        self._emit()
+        if self.js.pending >= EMIT_BLOCK:
+            self._emit()
 
     def _topic_batch(self, topic, typ, buf8, D, DL, lt, rare):
         if topic == '/joint_states':
@@ -661,6 +684,7 @@ class BagReader:
         self._scan()
         self._emit(final=True)
         self.read.duplicates += self.js.duplicates + self.sup.duplicates + self.head.duplicates
+        self.read.out_of_order += self.js.late + self.sup.late + self.head.late
         if self.progress is not None:
             self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
         self.read.topics = sorted(self._topics)
