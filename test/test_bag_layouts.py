@@ -332,6 +332,22 @@ def test_cdr_written_by_rclpy_decodes():
         st2, pos2, *_ = decode_joint_states(two, np.array([0, len(raw)]), np.array([len(raw)] * 2),
                                             tuple(c['names']))
         assert np.array_equal(pos2[1], pos[0]) and st2[1] == st[0]
+    # layouts told apart in one buffer: the same sizes, the joints in another order (only the
+    # name bytes differ), next to rclpy's messages of other layouts
+    c = cases['js_full']
+    J = c['names']
+    a = SERIALIZERS['sensor_msgs/msg/JointState'](w.joint_state(1, 'x', J, c['position'], c['velocity'], c['effort']))
+    b = SERIALIZERS['sensor_msgs/msg/JointState'](w.joint_state(2, 'x', J[::-1], c['position'][::-1],
+                                                                c['velocity'][::-1], c['effort'][::-1]))
+    parts = [a, b, bytes.fromhex(cases['js_empty_effort']['hex']), bytes.fromhex(c['hex']), b]
+    buf = b''.join(parts)
+    D = np.cumsum([0] + [len(x) for x in parts[:-1]])
+    st, pos, vel, eff, fr = decode_joint_states(np.frombuffer(buf, np.uint8), D, np.array([len(x) for x in parts]),
+                                                tuple(J), frames=True)
+    for k in (0, 1, 3, 4):
+        assert np.array_equal(pos[k], c['position']) and np.array_equal(eff[k], c['effort']), k
+    assert list(st) == [1, 2, cases['js_empty_effort']['stamp_ns'], c['stamp_ns'], 2] and fr[2] == ''
+    assert np.all(np.isnan(eff[2])) and np.array_equal(vel[2], cases['js_empty_effort']['velocity'])
     p = cases['pose']
     raw = bytes.fromhex(p['hex'])
     st, xyz = decode_pose_stamped(np.frombuffer(raw, np.uint8), np.array([0]), np.array([len(raw)]))

@@ -14,7 +14,7 @@ record may stand anywhere before its channel's first message (an earlier chunk, 
 level).  Message Index records are not needed: each chunk's records are walked.
 
 The one fast path is :func:`chunk_message_offsets`, the walk over a decompressed chunk's
-records (a compiled loop over the record headers, :mod:`.chunkwalk`, instead of one Python
+records (a compiled loop over the record headers, :mod:`.compiled`, instead of one Python
 record object per message); the test suite checks on every layout of its corpus and on
 rosbag2's bags that it finds the same messages, channels and schemas as the library's
 :func:`mcap.stream_reader.breakup_chunk`.
@@ -41,7 +41,7 @@ from mcap.data_stream import ReadDataStream
 
 from biped_sim.errors import BipedSimError
 
-from .chunkwalk import walk_records
+from .compiled import walk_records
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 COMPRESSIONS = ('', 'none', 'zstd', 'lz4')

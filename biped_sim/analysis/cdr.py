@@ -21,6 +21,8 @@ from typing import List, Tuple
 
 import numpy as np
 
+from .compiled import same_masked
+
 _U32 = struct.Struct('<I').unpack_from
 _LE_HEADERS = (b'\x00\x01', b'\x00\x03')        # CDR_LE, PL_CDR_LE
 
@@ -113,35 +115,6 @@ def _f64_block(buf8, D, off, count):
     return out
 
 
-def _same_bytes(buf8: np.ndarray, A: np.ndarray, tmpl: bytes, mask: np.ndarray) -> np.ndarray:
-    """For each start in A: do the bytes ``buf8[a:a + len(tmpl)]`` equal ``tmpl`` where
-    ``mask`` is set?  Compared as 64-bit words (one view of the buffer per alignment
-    residue, masked), 8 times fewer gathered indices than bytes."""
-    nb_ = len(tmpl)
-    nw = (nb_ + 7) // 8
-    pad = nw * 8 - nb_
-    t64 = np.frombuffer(tmpl + b'\0' * pad, '<u8')
-    m64 = np.frombuffer(np.concatenate((np.where(mask, 0xFF, 0).astype(np.uint8), np.zeros(pad, np.uint8))).tobytes(),
-                        '<u8')
-    ok = np.zeros(len(A), bool)
-    buf = buf8.base if isinstance(buf8.base, (bytes, bytearray, memoryview)) else buf8
-    res = A & 7
-    for r in np.unique(res):
-        g = np.nonzero(res == r)[0]
-        cnt = (len(buf8) - int(r)) // 8
-        w0 = (A[g] - r) >> 3
-        inb = w0 + nw <= cnt
-        if inb.any():
-            v = np.frombuffer(buf, '<u8', count=cnt, offset=int(r))
-            words = v[w0[inb][:, None] + np.arange(nw)[None, :]]
-            ok[g[inb]] = np.all(((words ^ t64) & m64) == 0, axis=1)
-        for k in g[~inb]:           # at the very end of the buffer: bytes
-            a = int(A[k])
-            seg = buf8[a:a + nb_]
-            ok[k] = len(seg) == nb_ and bool(np.all((seg == np.frombuffer(tmpl, np.uint8)) | ~mask))
-    return ok
-
-
 def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: Tuple[str, ...],
                         *, frames: bool = False):
     """Bulk decode of CDR JointStates at data offsets D (lengths DL): stamps (n,), position,
@@ -174,7 +147,7 @@ def decode_joint_states(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray, want: T
         mask = np.zeros(hi - lo, bool)
         for off, nb_ in regions:
             mask[off - lo:off - lo + nb_] = True
-        sig_ok = _same_bytes(buf8, D[same] + lo, msg0[lo:hi], mask)
+        sig_ok = same_masked(buf8, D[same] + lo, np.frombuffer(msg0[lo:hi], np.uint8), np.nonzero(mask)[0])
         grp = same[sig_ok]
         idx = {nm: i for i, nm in enumerate(names)}
         cols = [idx.get(w, -1) for w in want]

@@ -82,7 +82,8 @@ def incomplete_warnings(rep) -> list:
     r = rep.read
     out = []
     if r.truncated:
-        out.append(f"{rep.path} is truncated: {r.stop_reason}; analysed what could be read: "
+        cut = "incomplete" if r.stopped_in in r.missing_files else "truncated"
+        out.append(f"{rep.path} is {cut}: {r.stop_reason}; analysed what could be read: "
                    f"{len(rep.log)} periods up to t = {rep.t_end_ns * 1e-9:.4f} s "
                    f"({r.chunks} whole chunk(s), {r.bytes_read} of {r.file_bytes} bytes)")
     out += [f"{rep.path}: {p}" for p in r.problems]

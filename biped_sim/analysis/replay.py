@@ -676,7 +676,8 @@ class BagReader:
                 return
         if self.bag.missing_before == n:
             gone = self.bag.missing[0]
-            self._stop(gone, 0, f'{gone.name}, the last file metadata.yaml lists, is missing')
+            self._stop(gone, 0, f'{", ".join(m.name for m in self.bag.missing)}, listed in metadata.yaml '
+                                'after the files read, missing')
 
     def run(self) -> Replay:
         t0 = time.perf_counter()
