@@ -15,7 +15,7 @@ from biped_control.params import control_params
 from biped_control.summary import SUMMARY_FIELDS
 from biped_control.walk import write_outputs
 from biped_sim.analysis.replay import (LOG_COLS, QLOG_EVERY, BagError, MissingTopicsError, ROOTS, mode_code_of,
-                                       replay, synthesize_bag)
+                                       replay)
 from biped_sim.analysis.report import WALL_FIELDS, cycle_stability, summary_of
 from biped_sim.cli import main
 from biped_sim.kinematics import forward_kinematics
@@ -24,9 +24,9 @@ from biped_sim.nodes.graph import run_graph
 from biped_sim.ros.messages import typestore
 from biped_sim.ros.qos import to_rosbags
 from biped_sim.ros.recorder import BagRecorder, read_bag
+from support.synthetic_bag import synthesize_bag
 
 DURATION_NS = 400_000_000        # 0.4 s: a support exchange, tiptoe, slips (as test_graph)
-UNRECORDED = ('kpz', 'd')        # controller gains: not in the bag's custom data (see report)
 
 
 def soft_params(model):
@@ -91,12 +91,11 @@ def test_analyze_reproduces_the_walk_summary(walk, tmp_path, capsys):
     got = json.loads((tmp_path / 'summary.json').read_text())
     want = walk['summary']
     assert tuple(k for k in got if k != 'notes') == tuple(k for k in want if k != 'notes')
-    # the gains are reproduced if the bag records them (custom data vla_biped.kpz / .d), else null
+    # the stack's recorder writes the run's gains into the bag (custom data vla_biped.kpz, .d),
+    # so every field is reproduced, the gains included (a bag without them: the third-party test)
     recorded = json.loads((tmp_path / 'analysis.json').read_text())['custom_data']
-    skip = tuple(k for k in UNRECORDED if f'vla_biped.{k}' not in recorded)
-    _compare_summaries(got, want, skip=skip)      # every other field exactly (bitwise floats)
-    for k in skip:
-        assert got[k] is None
+    assert float(recorded['vla_biped.kpz']) == want['kpz'] and float(recorded['vla_biped.d']) == want['d']
+    _compare_summaries(got, want)                 # every field exactly (bitwise floats)
     assert got['wall_time_s'] is None and got['real_time_factor'] is None
     assert got['simulated_time_s'] > 0
     assert 'case 5' in out and 'cycle:' in out
@@ -141,7 +140,7 @@ def test_interrupted_and_fallen_runs(model, tmp_path, how):
             pytest.skip('this model configuration does not fall within 50 ms under hundredfold gains')
         assert summary['fall_reason']
     s = summary_of(replay(res.bag, model))
-    _compare_summaries(s, dict(summary, settle_time_s=None), skip=UNRECORDED)
+    _compare_summaries(s, dict(summary, settle_time_s=None))
 
 
 # ------------------------------------------------------------------ third party
@@ -209,6 +208,8 @@ def test_floquet_of_a_bag_with_a_known_return_map(model, tmp_path):
                           writer='rosbags')
     st = cycle_stability(replay(tmp_path / 'known', model))
     assert st['n_sections'] == info['steps'] >= 20
+    # (the transient criterion relative to the cycle size is checked against closed forms in
+    # test_stride.py; here: that a bag's sections reach it)
     assert st['transient_steps'] is not None and 0 < st['transient_steps'] < 15
     f = st['floquet']
     assert f['dimension'] == 3
@@ -237,7 +238,7 @@ def test_not_a_bag(tmp_path, capsys):
     code, _, err = _cli(capsys, 'analyze', str(tmp_path / 'empty'), '--out', str(tmp_path / 'o'), '--quiet')
     assert code == 1 and 'no .mcap file' in err
     code, _, err = _cli(capsys, 'analyze', str(tmp_path / 'nothing'), '--quiet')
-    assert code == 2 and 'no such bag' in err
+    assert code == 1 and 'no such file or directory (not a bag)' in err
 
 
 def test_truncated_bag_is_analysed_up_to_where_it_stops(model, walk, tmp_path, capsys):
@@ -301,7 +302,7 @@ def test_analyze_plots_and_compare(model, walk, tmp_path, capsys):
     assert out == (tmp_path / 'cmp' / 'table.md').read_text()
     code, _, err = _cli(capsys, 'compare', str(tmp_path / 'a_syn'), str(tmp_path / 'nope'), '--out',
                         str(tmp_path / 'cmp'))
-    assert code == 2 and 'nope' in err
+    assert code == 1 and 'nope' in err and 'not a bag' in err
     code, _, err = _cli(capsys, 'compare', str(tmp_path / 'a_syn'), '--labels', 'a,b', '--out', str(tmp_path / 'c'))
     assert code == 2 and '--labels' in err
 

@@ -7,7 +7,8 @@ from types import MappingProxyType
 import pytest
 
 from biped_sim.analysis.bag_model import bag_model_text, model_for_bag
-from biped_sim.analysis.replay import replay, synthesize_bag
+from biped_sim.analysis.replay import replay
+from support.synthetic_bag import synthesize_bag
 from biped_sim.config import DEFAULT_MODEL_PATH, load_model, with_choices
 from biped_sim.model import load, model_from_config
 from biped_sim.model_text import MODEL_KEY, config_from_text, model_yaml

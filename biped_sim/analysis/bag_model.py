@@ -73,7 +73,8 @@ def bag_model_text(path) -> Optional[Tuple[str, str]]:
     """(model file text, where in the bag it was found) or None when the bag carries none."""
     from .replay import resolve_bag
 
-    files, meta = resolve_bag(path)
+    bag = resolve_bag(path)
+    files, meta = bag.files, bag.meta
     if files:
         text = _mcap_model(files[0])
         if text:
