@@ -74,7 +74,8 @@ F_PFRIC = 9         # friction power (<= 0) [W]
 F_PCON = 10         # power of the constraint forces along their rows (drift; ~0) [W]
 F_PSTOP = 11        # power of the stop forces [W]
 F_SLIPC = 12        # the slipping support's normal-force coefficient (see stage(); 1 without slip)
-F_STOP = 13         # 13.. stop forces
+F_FSLIPC = 13       # the same for the slipping free foot: least over its normal rows (1 without slip)
+F_STOP = 14         # 14.. stop forces
 F_LEN = F_STOP + MAX_STOPS
 
 # books (float64, B_LEN): integrated over the run.  B_PULL*: the rooted support's pull
@@ -93,7 +94,7 @@ Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_t
                         "fall_head_z need_airborne clearance stop_k stop_c rooted",
                  defaults=(False,))   # rooted: the plant always sets it from simulation.support_model
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S")
+                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y")
 
 
 def cworkspace(n: int) -> CWork:
@@ -108,7 +109,7 @@ def cworkspace(n: int) -> CWork:
                  adv=z((34, max(n, N_EVCAND, 5))), advi=np.zeros(N_EVCAND, dtype=np.int64),
                  # the modes visited at the current instant (cycle detection in advance())
                  vis=np.zeros((MAX_VISITED, MODE_LEN), dtype=np.int64), visn=np.zeros(1, dtype=np.int64),
-                 S=z((MAX_ROWS + 1, MAX_ROWS + 1)))
+                 S=z((MAX_ROWS + 1, MAX_ROWS + 1)), Y=z(n))
 
 
 # ----------------------------------------------------------------------------- kinematics helpers
@@ -431,6 +432,21 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
         # the other rows) must stay well above 0, else the slipping mode is ill-posed
         # (the support's Painleve case: N grows without bound, or has no solution)
         F[F_SLIPC] = _schur_last(cw.A, msz, cw.S)
+    else:
+        F[F_SLIPC] = 1.0
+    F[F_FSLIPC] = 1.0
+    if _free_contact(mode) and mode[M_FT] == SLIP:
+        # a slipping free point's row G = J_z - mu_k s J_y: its normal force acts back on
+        # itself through the friction; J_z M^-1 G^T relative to the frictionless J_z M^-1 J_z^T
+        # must stay well above 0 (else the free foot's Painleve case)
+        for r in range(m):
+            if cw.rows_kind[r] == 0:
+                _chol_solve(ws.L, free, cw.J[r], ws.y, cw.Y)
+                a0 = 0.0
+                for j in range(n):
+                    a0 += cw.J[r, j] * cw.Y[j]
+                if a0 > 0.0 and cw.A[r, r] / a0 < F[F_FSLIPC]:
+                    F[F_FSLIPC] = cw.A[r, r] / a0
     if msz > 0:
         if not _gauss(cw.A, cw.rhsA, msz, cw.sol):
             return False
@@ -603,7 +619,7 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
             elif kind >= 2 and kind - 2 != new_stop and geo.stop_sign[kind - 2] * cw.sol[r] < wval:
                 worst = r
                 wval = geo.stop_sign[kind - 2] * cw.sol[r]
-        if worst >= 0:
+        if worst >= 0 and mode[M_HOLD] == 0:     # held: bilateral (see advance())
             kind = cw.rows_kind[worst]
             if kind == 0:
                 pt = cw.rows_pt[worst]
@@ -888,6 +904,8 @@ def _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
     if mode[M_FT] == STICK:
         lt = F[F_LT] + F[F_LT + 1]
         return abs(lt) <= geo.mu_s * nsum + TOL_F
+    if F[F_FSLIPC] < SLIP_C_MIN:
+        return False            # an ill-posed slip (see stage)
     ap = mode[M_AP] if mode[M_CT + mode[M_AP]] == 1 else 1 - mode[M_AP]
     _point_zv(kt, cw, geo.foot_body, geo.pts_free[ap], qd, rootz, zv)
     if abs(zv[2]) > 1e-9:
@@ -996,6 +1014,15 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
         if not found:
             _record(ev, evn, EV_INCONSISTENT, 0, t)
             F = cw.forces
+            if _free_contact(mode) and mode[M_FT] == SLIP and F[F_FSLIPC] < SLIP_C_MIN:
+                # the held mode is an ill-posed slip: the foot sticks instead, by a plastic
+                # tangential impulse (an impact without collision), held for this instant
+                mode[M_HOLD] = 1
+                if impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 2, ws, cw, free_buf_tau[0], free_buf_tau[2]) < 0:
+                    return False, R_SINGULAR
+                mode[M_FT] = STICK
+                _record(ev, evn, EV_FREE_STICK, mode[M_AP], t)
+                return True, R_DONE
         for pt in range(2):
             before = old_ct if pt == 0 else old_ch
             after = mode[M_CT + pt]
@@ -1139,6 +1166,19 @@ def _cache_store(cw, q, qd, mode, g, d):
 
 
 @nb.njit(**_JIT)
+def _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
+    """Both free sole points on the floor (within 1e-6 m), neither separating (z_dot <= 1e-9)."""
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, cw.WR, cw.Wp)
+    zv = cw.adv[31, :3]
+    for pt in range(2):
+        _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, fs[FS_ROOTZ], zv)
+        if zv[0] > 1e-6 or zv[1] > 1e-9:
+            return False
+    return True
+
+
+@nb.njit(**_JIT)
 def _new_instant(cw, mode):
     """Time advanced: forget the modes visited and the holds of the last instant."""
     mode[M_SLIPBLOCK] = 0
@@ -1225,6 +1265,17 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             # an event at this same instant led back to a mode already visited here
             mode[M_HOLD] = 1
             _record(ev, evn, EV_INCONSISTENT, 1, t)
+            if _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
+                # the free foot rocking on the floor at one instant: each sole point's plastic
+                # impact releases the other, which hits again at once (a Zeno sequence of
+                # impulses); its limit is the foot on both points, taken as one bilateral
+                # plastic impact (held: no point released), which only dissipates
+                mode[M_CT] = 1
+                mode[M_CH] = 1
+                if mode[M_FT] == AIR:
+                    mode[M_FT] = STICK
+                if impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 1, ws, cw, free_buf, books) < 0:
+                    return R_SINGULAR, t
         # first stage and the force-decided transitions at the start state
         for _it in range(12):
             for i in range(n):

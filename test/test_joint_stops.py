@@ -23,13 +23,15 @@ STOPS = [
     ("waist_range", [-0.05, 0.05], "waist", 0.05, +1),
     ("waist_range", [-0.05, 0.05], "waist", -0.05, -1),
 ]
-TORQUE = 20.0       # N m on the anatomical joint
+TORQUE = 40.0       # N m on the anatomical joint
 STEPS = 1500        # 0.3 s
 OFF = dict(knee_stop=None, knee_flexion_stop=None, hip_range=None, ankle_range=None, waist_range=None)
+# the start posture the limits above are placed around (free hip 0.25, knee -0.3, ankle 0)
+POSTURE = dict(initial_free_hip=0.25, initial_free_knee=-0.3, initial_free_ankle=0.0, initial_lean=0.0)
 
 
 def _run(name, value, joint, sign, *, stop_model="constraint", stiffness=2000.0):
-    vals = dict(OFF, stop_model=stop_model, stop_stiffness=stiffness, stop_damping=20.0)
+    vals = dict(OFF, **POSTURE, stop_model=stop_model, stop_stiffness=stiffness, stop_damping=20.0)
     if value is not None:
         vals[name] = value
     p = Plant(model_from_config(with_choices(load().config, **vals)))
@@ -65,7 +67,11 @@ def test_constraint_stop_holds_the_limit(name, value, joint, limit, sign):
 def test_spring_stop_gives_by_torque_over_stiffness(name, value, joint, limit, sign):
     k = 2000.0
     p, held = _run(name, value, joint, sign, stop_model="spring", stiffness=k)
+    _, free = _run(name, None, joint, sign)
     over = sign * (_extreme(held, sign) - limit)
-    # a static balance would give TORQUE / k (0.01 rad); the swing into the stop adds dynamics
-    assert 0.0 < over < 4.0 * TORQUE / k
+    # a static balance would give TORQUE / k (0.02 rad); the swing into the stop adds its
+    # dynamics; without the stop the joint goes well past that
+    bound = 4.0 * TORQUE / k
+    assert sign * (_extreme(free, sign) - limit) > 2 * bound
+    assert 0.0 < over < bound
     assert abs(p.energy_residual()) < 1e-3 * max(abs(p.books.input), 1.0)
