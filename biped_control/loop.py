@@ -300,6 +300,8 @@ class ClosedLoop:
             if name.startswith("stop"):
                 st = pl.stops[arg]
                 detail = f"{st.joint} {'<=' if st.upper else '>='} {st.limit}"
+            elif name == "inconsistent_contact":
+                detail = C.INCONSISTENT_DETAIL[arg]
             pl.events.append(Event(t_ns, name, side, detail))
         self._ev_all_n[0] = 0
 

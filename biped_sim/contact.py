@@ -694,6 +694,11 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
 EV_TOUCHDOWN, EV_LIFTOFF, EV_FREE_SLIP, EV_FREE_STICK, EV_SUP_POINT, EV_SUP_FLAT = 1, 2, 3, 4, 5, 6
 EV_SUP_SLIP, EV_SUP_STICK, EV_STOP_HIT, EV_STOP_RELEASE, EV_INCONSISTENT = 7, 8, 9, 10, 11
 EV_SUP_PULL, EV_SUP_PRESS = 12, 13
+#: what an inconsistent_contact event's argument says
+INCONSISTENT_DETAIL = ("no consistent free-foot mode: held", "transition cycle at one instant: held",
+                       "support slip blew up: stuck", "ill-posed support slip: stuck",
+                       "events accumulating (Zeno): held for the rest of the step")
+ZENO_EVENTS = 10    # events in one step after which the contact mode is held for the rest of it
 EVENT_NAMES = {EV_TOUCHDOWN: "touchdown", EV_LIFTOFF: "liftoff", EV_FREE_SLIP: "free_slip",
                EV_FREE_STICK: "free_stick", EV_SUP_POINT: "support_point", EV_SUP_FLAT: "support_flat",
                EV_SUP_SLIP: "support_slip", EV_SUP_STICK: "support_stick", EV_STOP_HIT: "stop_hit",
@@ -1257,10 +1262,25 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
     base = A[32, :N_EVCAND]
     ispos = cw.advi
     _new_instant(cw, mode)
+    zeno = False
     for _event in range(16):
         remaining = dt - t
         if remaining <= 1e-15:
             break
+        if _event >= ZENO_EVENTS and not zeno:
+            # events accumulating inside one step (a rocking or slip-stick sequence whose
+            # events come ever closer, e.g. 19 ns apart): hold the contact mode for the rest
+            # of the step, taking the limit where both free sole points are down
+            zeno = True
+            mode[M_HOLD] = 1
+            _record(ev, evn, EV_INCONSISTENT, 4, t)
+            if _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
+                mode[M_CT] = 1
+                mode[M_CH] = 1
+                if mode[M_FT] == AIR:
+                    mode[M_FT] = STICK
+                if impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 1, ws, cw, free_buf, books) < 0:
+                    return R_SINGULAR, t
         if mode[M_HOLD] == 0 and _visit(cw, mode):
             # an event at this same instant led back to a mode already visited here
             mode[M_HOLD] = 1
@@ -1383,6 +1403,8 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             _pull_books(books, forces_out, h)
             t += h
             _new_instant(cw, mode)
+            if zeno:
+                mode[M_HOLD] = 1
             _cache_store(cw, q, qd, mode, g1_end, d1)
             continue
         # locate the event: refine the fraction by re-integrating from the step start
@@ -1421,6 +1443,8 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
         t += max(he, 0.0)
         if he > 0.0:
             _new_instant(cw, mode)
+            if zeno:
+                mode[M_HOLD] = 1
         # apply the transition
         ct0, ch0 = mode[M_CT], mode[M_CH]
         if best < 2:

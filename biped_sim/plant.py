@@ -403,6 +403,8 @@ class Plant:
                 detail = f"sign {arg:+d}"
             elif name == "support_point":
                 detail = self.root.pivot
+            elif name == "inconsistent_contact":
+                detail = C.INCONSISTENT_DETAIL[arg]
             self.events.append(Event(t0_ns + int(round((elapsed + t) * 1e9)), name, side, detail))
 
     def _exchange_allowed(self, t_ns: int) -> bool:

@@ -259,9 +259,12 @@ class PlantNode(NodeBase):
         pub['/clock'].publish(w.clock(t))
         # hybrid events of the last period (and exchanges' footsteps)
         evs = pl.events
-        for e in evs[self._n_events:]:
+        for i in range(self._n_events, len(evs)):
+            e = evs[i]
             level = T.EVENT_KINDS.get(e.kind, (0, ''))[0]
-            self._event(level, e.kind, e.detail, e.t_ns, e.side)
+            # the ordinal keeps two equal events of one instant apart (a bag reader drops
+            # byte-identical records at one log time as duplicates)
+            self._event(level, e.kind, e.detail, e.t_ns, e.side, index=i)
         self._n_events = len(evs)
         while self._n_footsteps < len(pl.support_positions):
             i = self._n_footsteps

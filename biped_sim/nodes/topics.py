@@ -69,6 +69,7 @@ ENERGY_FIELDS: Tuple[str, ...] = (
 
 #: ``values`` keys every /gait/events status carries (others per kind: see EVENT_KINDS).
 EVENT_VALUE_KEYS: Tuple[str, ...] = ('t_ns', 'side')
+#: (a hybrid event of the plant also carries ``index``, its ordinal in the run)
 
 #: /gait/events ``name`` -> (level, meaning).  Levels: diagnostic_msgs OK 0, WARN 1, ERROR 2.
 EVENT_KINDS: Dict[str, Tuple[int, str]] = {
