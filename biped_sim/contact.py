@@ -1004,6 +1004,10 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     if mode[M_Q1] == 1:
         other = 1 if geo.pivot_is_toe else 0
         if _resting_and_pressing(kt, geo, q, qd, ws, cw, geo.sup_body, geo.pts_sup[other], rootz):
+            # the other sole point comes down on the floor (it may still be approaching):
+            # a plastic impact locks the pivot, so that its kinetic energy is booked
+            if impact(kt, geo, q, qd, mode, fs, -1, 1, -1, 0, ws, cw, free_buf_tau[0], free_buf_tau[2]) < 0:
+                return False, R_SINGULAR
             mode[M_Q1] = 0
             qd[1] = 0.0
             _record(ev, evn, EV_SUP_FLAT, 1, t)
