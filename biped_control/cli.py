@@ -338,9 +338,12 @@ def cmd_search(args) -> int:
         parse_horizons(args.horizon)
     except ValueError as exc:
         return _fail(f"--horizon: {exc}")
-    if args.budget < 1 or args.jobs < 1 or not 0 < args.sigma <= 1:
-        return _fail(f"--budget and --jobs must be positive and --sigma in (0, 1], got {args.budget}, "
-                     f"{args.jobs}, {args.sigma}")
+    if args.budget < 1 or args.jobs < 1:
+        return _fail(f"--budget and --jobs must be positive, got {args.budget}, {args.jobs}")
+    if not 0 < args.sigma <= 1:
+        return _fail(f"--sigma must be in (0, 1], got {args.sigma}")
+    if args.popsize is not None and args.popsize < 2:
+        return _fail(f"--popsize must be at least 2 (CMA-ES needs two candidates to rank), got {args.popsize}")
     try:
         out = _writable_dir(args.out)
     except UsageError as exc:

@@ -53,7 +53,9 @@ BAD = [
     # search
     (["search", "--budget", "-3"], "must be positive, got -3"),
     (["search", "--jobs", "0"], "must be positive, got 200, 0"),
-    (["search", "--horizon", "0"], "must be positive, got 200, 2, 0.0"),
+    (["search", "--horizon", "0"], "--horizon: a horizon must be positive, got '0'"),
+    (["search", "--horizon", "10:50,20:40,30"], "--horizon: evaluation counts must increase, got '40'"),
+    (["search", "--sigma", "2"], "--sigma must be in (0, 1], got 2.0"),
     (["search", "--cases", "9"], "unknown case(s) in '9'"),
     (["search", "--seed", "x"], "--seed: invalid int value: 'x'"),
     (["search", "--popsize", "x"], "--popsize: invalid int value: 'x'"),
@@ -83,9 +85,6 @@ def test_bad_option_values_exit_2_naming_them(argv, msg, capsys, tmp_path, monke
     assert not (tmp_path / "runs").exists()
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="biped search --popsize 1 reaches cma (ValueError 'number of weights must be >=2') "
-                          "instead of a usage error; biped_control/cli.py is not this change's to edit")
 def test_search_popsize_below_two_is_a_usage_error(capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, _out, err = _run(capsys, "search", "--popsize", "1", "--budget", "2", "--horizon", "0.05",

@@ -17,7 +17,7 @@ STOPS = [
     ("knee_stop", 0.0, "right_knee", 0.0, +1),                 # hyperextension: knee <= 0
     ("knee_flexion_stop", -1.0, "right_knee", -1.0, -1),       # flexion: knee >= -1.0
     ("hip_range", [-0.3, 0.5], "right_hip", 0.5, +1),          # flexion limit
-    ("hip_range", [-0.3, 0.5], "right_hip", -0.3, -1),         # extension limit
+    ("hip_range", [-0.1, 0.5], "right_hip", -0.1, -1),          # extension (posture below: the foot stays clear)
     ("ankle_range", [-0.3, 0.3], "right_ankle", 0.3, +1),
     ("ankle_range", [-0.3, 0.3], "right_ankle", -0.3, -1),
     ("waist_range", [-0.05, 0.05], "waist", 0.05, +1),
@@ -28,10 +28,13 @@ STEPS = 1500        # 0.3 s
 OFF = dict(knee_stop=None, knee_flexion_stop=None, hip_range=None, ankle_range=None, waist_range=None)
 # the start posture the limits above are placed around (free hip 0.25, knee -0.3, ankle 0)
 POSTURE = dict(initial_free_hip=0.25, initial_free_knee=-0.3, initial_free_ankle=0.0, initial_lean=0.0)
+# swinging the thigh back, a knee bent by 0.3 rad brings the toe to the floor: fold it more
+POSTURE_BY_JOINT = {("right_hip", -1): dict(initial_free_hip=0.4, initial_free_knee=-0.8, initial_free_ankle=0.3)}
 
 
 def _run(name, value, joint, sign, *, stop_model="constraint", stiffness=2000.0):
-    vals = dict(OFF, **POSTURE, stop_model=stop_model, stop_stiffness=stiffness, stop_damping=20.0)
+    posture = dict(POSTURE, **POSTURE_BY_JOINT.get((joint, sign), {}))
+    vals = dict(OFF, **posture, stop_model=stop_model, stop_stiffness=stiffness, stop_damping=20.0)
     if value is not None:
         vals[name] = value
     p = Plant(model_from_config(with_choices(load().config, **vals)))

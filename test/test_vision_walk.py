@@ -199,7 +199,7 @@ def test_zero_noise_camera_estimates_are_exact_in_a_walk(model):
 def _cli(*args, cwd):
     # a hung run fails the test (TimeoutExpired) instead of holding the suite
     return subprocess.run([sys.executable, "-m", "biped_sim", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=180)
+                          timeout=600)   # a cold numba cache compiles for minutes on a loaded machine
 
 
 def test_walk_cli_camera_flags(tmp_path):

@@ -70,7 +70,7 @@ def test_bad_config_file_is_one_line_error(tmp_path):
     bad = tmp_path / "m.yaml"
     bad.write_text("paper: {}\n")
     r = subprocess.run([sys.executable, "-m", "biped_sim", "--config", str(bad), "walk", "--duration", "0.1",
-                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=600)
     assert r.returncode == 2
     assert r.stderr.startswith("biped: error: ") and "Traceback" not in r.stderr
 

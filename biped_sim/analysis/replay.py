@@ -421,12 +421,12 @@ class BagReader:
             self.footsteps.append((int(st.sec) * 1_000_000_000 + int(st.nanosec),
                                    float(m.point.x), float(m.point.y), float(m.point.z)))
         elif topic == '/gait/mode':
-            # on change; a mode logged before the last one kept is sorted in at the end
+            # on change; every one is kept and the repeats are dropped after sorting by log
+            # time (dropping them in arrival order loses a change back when messages come
+            # out of order: A, A (later), B (between) would lose the second A)
             if self.modes and lt < self.modes[-1][0]:
                 self._modes_sorted = False
-                self.modes.append((lt, m.data))
-            elif not self.modes or self.modes[-1][1] != m.data:
-                self.modes.append((lt, m.data))
+            self.modes.append((lt, m.data))
         elif topic == '/robot_description':
             self.urdf = m.data
         elif topic == '/head_pose/status':
