@@ -1188,6 +1188,23 @@ def _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
 
 
 @nb.njit(**_JIT)
+def _hold(kt, geo, q, qd, mode, fs, ws, cw, free_buf, books):
+    """Hold the contact mode (M_HOLD).  With the free foot rocking on the floor (each sole
+    point's plastic impact releasing the other, which hits again at once or ever sooner: a
+    Zeno sequence of impulses), take its limit, the foot on both points, as one bilateral
+    plastic impact (held: no point released), which only dissipates.  False if singular."""
+    mode[M_HOLD] = 1
+    if _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
+        mode[M_CT] = 1
+        mode[M_CH] = 1
+        if mode[M_FT] == AIR:
+            mode[M_FT] = STICK
+        if impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 1, ws, cw, free_buf, books) < 0:
+            return False
+    return True
+
+
+@nb.njit(**_JIT)
 def _new_instant(cw, mode):
     """Time advanced: forget the modes visited and the holds of the last instant."""
     mode[M_SLIPBLOCK] = 0
@@ -1276,30 +1293,14 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
             # events come ever closer, e.g. 19 ns apart): hold the contact mode for the rest
             # of the step, taking the limit where both free sole points are down
             zeno = True
-            mode[M_HOLD] = 1
             _record(ev, evn, EV_INCONSISTENT, 4, t)
-            if _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
-                mode[M_CT] = 1
-                mode[M_CH] = 1
-                if mode[M_FT] == AIR:
-                    mode[M_FT] = STICK
-                if impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 1, ws, cw, free_buf, books) < 0:
-                    return R_SINGULAR, t
+            if not _hold(kt, geo, q, qd, mode, fs, ws, cw, free_buf, books):
+                return R_SINGULAR, t
         if mode[M_HOLD] == 0 and _visit(cw, mode):
             # an event at this same instant led back to a mode already visited here
-            mode[M_HOLD] = 1
             _record(ev, evn, EV_INCONSISTENT, 1, t)
-            if _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
-                # the free foot rocking on the floor at one instant: each sole point's plastic
-                # impact releases the other, which hits again at once (a Zeno sequence of
-                # impulses); its limit is the foot on both points, taken as one bilateral
-                # plastic impact (held: no point released), which only dissipates
-                mode[M_CT] = 1
-                mode[M_CH] = 1
-                if mode[M_FT] == AIR:
-                    mode[M_FT] = STICK
-                if impact(kt, geo, q, qd, mode, fs, -1, -1, -1, 1, ws, cw, free_buf, books) < 0:
-                    return R_SINGULAR, t
+            if not _hold(kt, geo, q, qd, mode, fs, ws, cw, free_buf, books):
+                return R_SINGULAR, t
         # first stage and the force-decided transitions at the start state
         for _it in range(12):
             for i in range(n):
