@@ -95,3 +95,19 @@ def test_the_support_that_rocked_on_one_instant_runs_on():
     p = res.plant
     assert p.fallen is None, p.fallen
     assert abs(p.energy_residual()) < 1e-3 * abs(p.books.input)
+
+
+def test_repivot_and_heel_strike_on_the_humanoid(walk2):
+    """In case 4 the support rocks between toe and heel (repivot: the same foot, the other
+    pivot) and the free foot lands heel first (heel strike): the exchange comes at the
+    instant of a heel touchdown that stuck."""
+    res, _ = walk2
+    ev = res.plant.events
+    rep = [e for e in ev if e.kind == "repivot"]
+    assert rep, "no repivot in 2 s of case 4"
+    # each repivot names the new pivot, the other sole point of the same support foot
+    assert all(e.detail in ("toe", "heel") for e in rep)
+    heel_td = {e.t_ns for e in ev if e.kind == "touchdown" and e.detail == "heel"}
+    exchanges = [e for e in ev if e.kind == "exchange"]
+    assert any(e.t_ns in heel_td for e in exchanges)
+    assert all("pivot heel" in e.detail for e in exchanges if e.t_ns in heel_td)
