@@ -1057,12 +1057,8 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
             mode[M_PULL] = 1
             _record(ev, evn, EV_SUP_PULL, 0, t)
         if mode[M_Y1] == 1:
-            if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf_tau[0], free_buf_tau[2]) < 0:
+            if not _stick_support(kt, geo, q, qd, mode, fs, ws, cw, free_buf_tau[0], free_buf_tau[2], ev, evn, t):
                 return False, R_SINGULAR
-            mode[M_Y1] = 0
-            mode[M_SLIPBLOCK] = 1
-            qd[0] = 0.0
-            _record(ev, evn, EV_SUP_STICK, 0, t)
             return True, R_DONE
     elif mode[M_PULL] == 1:
         mode[M_PULL] = 0
@@ -1070,12 +1066,8 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     if mode[M_Y1] == 1 and F[F_SLIPC] < SLIP_C_MIN:
         # the slipping mode is ill-posed here (the support's Painleve case, F_SLIPC): the
         # foot sticks by a plastic tangential impulse (an impact without collision)
-        if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf_tau[0], free_buf_tau[2]) < 0:
+        if not _stick_support(kt, geo, q, qd, mode, fs, ws, cw, free_buf_tau[0], free_buf_tau[2], ev, evn, t):
             return False, R_SINGULAR
-        mode[M_Y1] = 0
-        mode[M_SLIPBLOCK] = 1
-        qd[0] = 0.0
-        _record(ev, evn, EV_SUP_STICK, 0, t)
         _record(ev, evn, EV_INCONSISTENT, 3, t)
         return True, R_DONE
     # a pulled flat support is held flat: rocking onto a sole point needs the foot to press
@@ -1184,6 +1176,19 @@ def _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
         _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, fs[FS_ROOTZ], zv)
         if zv[0] > 1e-6 or zv[1] > 1e-9:
             return False
+    return True
+
+
+@nb.njit(**_JIT)
+def _stick_support(kt, geo, q, qd, mode, fs, ws, cw, free_buf, books, ev, evn, t):
+    """The slipping support sticks by a plastic tangential impulse on y1 (as at a slip
+    reversal) and may not slip again before time advances; False if singular."""
+    if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf, books) < 0:
+        return False
+    mode[M_Y1] = 0
+    mode[M_SLIPBLOCK] = 1
+    qd[0] = 0.0
+    _record(ev, evn, EV_SUP_STICK, 0, t)
     return True
 
 
@@ -1355,12 +1360,8 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 for i in range(n):
                     q[i] = q0[i]
                     qd[i] = v0[i]
-                if impact(kt, geo, q, qd, mode, fs, -1, 0, -1, 0, ws, cw, free_buf, books) < 0:
+                if not _stick_support(kt, geo, q, qd, mode, fs, ws, cw, free_buf, books, ev, evn, t):
                     return R_SINGULAR, t
-                mode[M_Y1] = 0
-                mode[M_SLIPBLOCK] = 1
-                qd[0] = 0.0
-                _record(ev, evn, EV_SUP_STICK, 0, t)
                 _record(ev, evn, EV_INCONSISTENT, 2, t)
                 continue
             if mode[M_Y1] == 1 or not math.isfinite(v1[0]):

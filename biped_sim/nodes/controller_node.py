@@ -56,7 +56,7 @@ from biped_sim.ros.runtime import RCLPY, NodeBase, run_node
 from biped_sim.tree import Root
 
 from . import topics as T
-from .handshake import pending, steady_timer as _steady_timer, wait_for_parameter
+from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
 from .plant_node import control_steps, model_for, point_world
 from .wire import Wire
 
@@ -169,12 +169,8 @@ class ControllerNode(NodeBase):
         self.subscribed = True
 
     def _on_gate(self):
-        waiting = pending(self.ros_node, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for)
-        if waiting and time.monotonic() - self._gate_t0 > self._gate_timeout:
-            self.get_logger().warning(f'subscribing after {self._gate_timeout:g} s without a '
-                                      'complete graph: ' + '; '.join(waiting))
-            waiting = []
-        if not waiting:
+        if writers_ready(self, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for, self._gate_t0,
+                         self._gate_timeout):
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
             self.get_logger().info('compiled code loaded, command writer matched: subscribing to the state')

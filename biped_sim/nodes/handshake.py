@@ -78,3 +78,16 @@ def wait_for_parameter(node) -> List[str]:
 
 __all__ = ['DEFAULT_WAIT_FOR', 'WAITABLE', 'expected_readers', 'pending', 'steady_timer',
            'wait_for_parameter']
+
+
+def writers_ready(node, writers: Dict[str, object], wait_for: Sequence[str], t0: float, timeout: float) -> bool:
+    """True once the ``writers`` of ``node`` (a node class with ``ros_node`` and
+    ``get_logger``) are matched by every subscriber they wait for, or ``timeout`` [s] after
+    ``t0`` (time.monotonic) with a warning naming what is missing."""
+    import time
+
+    waiting = pending(node.ros_node, writers, wait_for)
+    if waiting and time.monotonic() - t0 > timeout:
+        node.get_logger().warning(f'subscribing after {timeout:g} s without a complete graph: ' + '; '.join(waiting))
+        waiting = []
+    return not waiting

@@ -28,7 +28,7 @@ from biped_vision.errors import VisionConfigError
 from biped_vision.simulated import MODES, SimulatedVision, VisionSettings
 
 from . import topics as T
-from .handshake import pending, steady_timer as _steady_timer, wait_for_parameter
+from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
 from .wire import Wire, matrix_from_quat, quat_from_matrix
 
 
@@ -90,12 +90,7 @@ class VisionNode(NodeBase):
 
     def _on_gate(self):
         writers = {'/head_pose': self._pub._pub, '/head_pose/status': self._status._pub}
-        waiting = pending(self.ros_node, writers, self.wait_for)
-        if waiting and time.monotonic() - self._gate_t0 > self._gate_timeout:
-            self.get_logger().warning(f'subscribing after {self._gate_timeout:g} s without a '
-                                      'complete graph: ' + '; '.join(waiting))
-            waiting = []
-        if not waiting:
+        if writers_ready(self, writers, self.wait_for, self._gate_t0, self._gate_timeout):
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
             self.get_logger().info('head-pose writers matched: subscribing to the ground truth')
