@@ -239,13 +239,21 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
         assert started.wait(120), 'the plant did not start'
         env = dds_env()
         biped = [sys.executable, '-m', 'biped_sim']
+        # (discovery windows of 8 s: on 2 cores shared by four node processes and four inspectors a
+        # participant's announcement can take longer than 3 s, and /plant was once missed)
         cmds = {'hz': ['topic', 'hz', '/joint_states', '-n', '2', '-w', '1'],
-                'nodes': ['node', 'list', '--discovery', '3'], 'info': ['topic', 'info', '/joint_states'],
-                'list': ['topic', 'list', '-t', '--discovery', '3']}
-        procs = {k: subprocess.Popen(biped + v, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
-                 for k, v in cmds.items()}
-        got = {k: p.communicate(timeout=60) + (p.returncode,) for k, p in procs.items()}
+                'nodes': ['node', 'list', '--discovery', '8'], 'info': ['topic', 'info', '/joint_states', '--discovery', '8'],
+                'list': ['topic', 'list', '-t', '--discovery', '8']}
+        for _attempt in range(3):
+            # discovery over DDS is best effort in time: on loaded cores an inspector may
+            # still miss an endpoint, so it is asked again (as a user would), at most 3 times
+            procs = {k: subprocess.Popen(biped + v, env=env, stdout=subprocess.PIPE,
+                                         stderr=subprocess.PIPE, text=True)
+                     for k, v in cmds.items()}
+            got = {k: p.communicate(timeout=60) + (p.returncode,) for k, p in procs.items()}
+            if (set(got['nodes'][0].split()) >= {'/plant', '/vision', '/controller', '/recorder'}
+                    and 'Publisher count: 1' in got['info'][0] and got['hz'][2] == 0):
+                break
     finally:
         plants = _children_of(os.getpid(), 'biped_sim.nodes.plant_node')
         for p in plants:
