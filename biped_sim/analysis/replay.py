@@ -185,19 +185,16 @@ class Replay:
     vision_status: Dict[str, str] = field(default_factory=dict)
     lost_frames: int = 0
 
+    def first_event(self, kind: str) -> Optional[BagEvent]:
+        return next((e for e in self.events if e.kind == kind), None)
+
     @property
     def fall(self) -> Optional[BagEvent]:
-        for e in self.events:
-            if e.kind == 'fall':
-                return e
-        return None
+        return self.first_event('fall')
 
     @property
     def simulator_failure(self) -> Optional[BagEvent]:
-        for e in self.events:
-            if e.kind == 'simulator_failure':
-                return e
-        return None
+        return self.first_event('simulator_failure')
 
     @property
     def run_end(self) -> Optional[BagEvent]:
