@@ -22,8 +22,7 @@ import numpy as np
 from biped_sim import contact as C
 from biped_sim.kernel import _JIT
 from biped_sim.model import Model
-from biped_sim.plant import Event, Plant
-from biped_sim.tree import other
+from biped_sim.plant import Plant
 
 from biped_sim.contact import world_frames
 from biped_sim.kernel import _joint_transforms
@@ -289,22 +288,6 @@ class ClosedLoop:
         self._next_vision = self.vision.next_call_ns(t)
         return est
 
-    def _collect(self):
-        pl = self.plant
-        side_f = other(pl.root.side)
-        for i in range(int(self._ev_all_n[0])):
-            t_ns, kind, arg = (int(x) for x in self._ev_all[i])
-            name = C.EVENT_NAMES.get(kind, str(kind))
-            side = pl.root.side if name.startswith("support") else side_f
-            detail = ("toe", "heel")[arg] if name in ("touchdown", "liftoff", "free_stick") else ""
-            if name.startswith("stop"):
-                st = pl.stops[arg]
-                detail = f"{st.joint} {'<=' if st.upper else '>='} {st.limit}"
-            elif name == "inconsistent_contact":
-                detail = C.INCONSISTENT_DETAIL[arg]
-            pl.events.append(Event(t_ns, name, side, detail))
-        self._ev_all_n[0] = 0
-
     def run(self, *, progress=None, stop_requested=None, wall_budget_s: float | None = None) -> LoopResult:
         """Run to the duration or a fall.  ``progress(t_ns)`` is called every chunk;
         ``stop_requested()`` returning True ends the run early (interrupted).  After every
@@ -337,13 +320,13 @@ class ClosedLoop:
                     n = 1
                 else:
                     n = min(n, (self._next_vision - pl.t_ns) // pl.dt_ns)
-            if pl._pending_exchange:
+            if pl.pending_exchange:
                 # a deferred exchange (min_step_time) is checked by Plant.finish_step at the
                 # end of every step: step one period at a time through it, like Plant.step
                 tau = np.zeros(18)
                 q, W = self._controller_state()
                 args = (pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4], pl.root.side == "right",
-                        pl._mode[C.M_CT] == 0 and pl._mode[C.M_CH] == 0, self.p, self.iv, np.int64(self.head_body),
+                        pl.free_floating, self.p, self.iv, np.int64(self.head_body),
                         self.head_off, self.ref_off, pl.ws, self._WR, self._Wp, self._row, tau)
                 if self.vision is None:
                     combined_torque_k(pl.kt, q, W, *args)
@@ -351,26 +334,24 @@ class ClosedLoop:
                     combined_torque_est_k(pl.kt, q, W, self._vmode, self._vc, *args, np.zeros(3))
                     _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
                     world_frames(pl.kt, pl.ws, self._WR, self._Wp)
-                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl._mode, pl.W_p_root, np.int64(self.head_body),
+                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root, np.int64(self.head_body),
                          self.head_off, pl.root.side == "right", np.int64(pl.t_ns), self._WR, self._Wp, self.log,
                          self._log_n)
                 pl.step(tau=tau)
                 self._refresh_tree()
             else:
+                b = pl.kernel_buffers()
                 code, k, used = run_chunk(
-                    pl.kt, pl.geo, pl.q, pl.qd, pl._mode, pl._fs, pl.W_p_root, self.ctl, self.p, self.iv,
+                    pl.kt, pl.geo, pl.q, pl.qd, b.mode, b.fs, pl.W_p_root, self.ctl, self.p, self.iv,
                     np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
-                    np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, pl._free_buf, pl._books,
-                    pl._ev, pl._evn, pl._forces, self._ev_all, self._ev_all_n, self.log, self._log_n, self._tau,
+                    np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, b.free_buf, b.books,
+                    b.ev, b.evn, b.forces, self._ev_all, self._ev_all_n, self.log, self._log_n, self._tau,
                     self._WR, self._Wp, self._row, self._vmode, self._vW, self._vc, self._qc)
-                pl.t_ns += int(k) * pl.dt_ns
-                self._collect()
+                pl.absorb_steps(n_steps=int(k), events=self._ev_all[: int(self._ev_all_n[0])], code=int(code),
+                                used=float(used), tau=self._tau.copy())
+                self._ev_all_n[0] = 0
                 if code != C.R_DONE:
-                    pl.finish_step(code=int(code), used=float(used), tau=self._tau.copy())
                     self._refresh_tree()
-                else:
-                    pl._sync_books()
-                pl._last_finite = (pl.q.copy(), pl.qd.copy())
             self._after_step()
             pl.check_books_if_due()
             if est is not None and not est.lost:
@@ -378,7 +359,6 @@ class ClosedLoop:
                 self._sync_feedback()
             if progress is not None:
                 progress(pl.t_ns)
-        pl._sync_books()
         if self.vision is not None and not interrupted and pl.t_ns >= self._next_vision:
             # the camera also sees the final state (as the vision node does): statistics only
             self._vision_now()

@@ -130,8 +130,9 @@ def hybrid_step_us(model: Model, *, n_steps: int = 5000, repeats: int = 3) -> di
     def once():
         p = Plant(model)
         tau = np.zeros(18)
-        args = (p.kt, p.geo, p.q, p.qd, tau, p._mode, p._fs, 2e-4, p.ws, p.cw, p._free_buf, p._books, p._ev,
-                p._evn, p._forces)
+        b = p.kernel_buffers()
+        args = (p.kt, p.geo, p.q, p.qd, tau, b.mode, b.fs, 2e-4, p.ws, p.cw, b.free_buf, b.books, b.ev, b.evn,
+                b.forces)
         t0 = time.perf_counter()
         done = loop(*args, n_steps)
         return (time.perf_counter() - t0) / max(done, 1) * 1e6

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,6 +45,23 @@ class Event:
     kind: str
     side: str
     detail: str = ""
+
+
+class StepBuffers(NamedTuple):
+    """The arrays the compiled hybrid step (``contact.advance``) reads and updates in place,
+    in the order it takes them: the contact mode (``C.M_*`` slots), the floor state
+    (``C.FS_*``: anchor [m], root height [m]), the free-mode scratch, the energy books
+    (``C.B_*`` [J]), the event buffer (rows kind, arg, time into the call [s]) and its
+    count, the start-of-step contact forces (``C.F_*`` [N]).  Owned by the :class:`Plant`;
+    a compiled loop that steps it (``biped_control.loop.run_chunk``) hands the result back
+    with :meth:`Plant.absorb_steps`."""
+    mode: np.ndarray
+    fs: np.ndarray
+    free_buf: np.ndarray
+    books: np.ndarray
+    ev: np.ndarray
+    evn: np.ndarray
+    forces: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -224,6 +242,8 @@ class Plant:
         self._forces = np.zeros(C.F_LEN)
         self._free_buf = np.zeros(18, dtype=np.int64)
         self._pending_exchange = False
+        self._buffers = StepBuffers(self._mode, self._fs, self._free_buf, self._books, self._ev, self._evn,
+                                    self._forces)
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
         self._set_root(root, q, qd, W_p_root)
         # the airborne rule counts from the start too: the free foot must first clear the floor
@@ -256,6 +276,26 @@ class Plant:
     @property
     def t(self) -> float:
         return self.t_ns * 1e-9
+
+    def kernel_buffers(self) -> StepBuffers:
+        """The compiled step's in/out arrays (see :class:`StepBuffers`), for compiled code
+        that steps or logs this plant; the same arrays for the plant's whole life."""
+        return self._buffers
+
+    @property
+    def pending_exchange(self) -> bool:
+        """True while an exchange waits for ``min_step_time``: it is decided at the end of
+        every step, so a caller must then step one period at a time (:meth:`step`)."""
+        return self._pending_exchange
+
+    @property
+    def free_floating(self) -> bool:
+        """True when the free foot touches nothing (no toe, no heel contact)."""
+        return self._mode[C.M_CT] == 0 and self._mode[C.M_CH] == 0
+
+    def mode_key(self) -> tuple:
+        """A hashable key that changes whenever the contact mode or the pivot does."""
+        return self._mode.tobytes(), self.root.pivot
 
     def gait_mode(self) -> GaitMode:
         m = self._mode
@@ -372,6 +412,20 @@ class Plant:
             self._pending_exchange = False
         self._last_finite = (self.q.copy(), self.qd.copy())
 
+    def absorb_steps(self, *, n_steps: int, events: np.ndarray, code: int, used: float, tau: np.ndarray) -> None:
+        """Take over after compiled code advanced this plant's state in place through
+        :meth:`kernel_buffers`: ``n_steps`` whole periods done, ``events`` rows (t_ns, kind,
+        arg) of what they met (times already absolute [ns]); if ``code`` is not
+        ``C.R_DONE`` the next period was stopped after ``used`` seconds under the torque
+        ``tau`` and is finished here exactly as :meth:`step` would."""
+        self.t_ns += int(n_steps) * self.dt_ns
+        self.record_events(events)
+        if code != C.R_DONE:
+            self.finish_step(code=int(code), used=float(used), tau=tau)
+        else:
+            self._sync_books()
+        self._last_finite = (self.q.copy(), self.qd.copy())
+
     def _fall_reason(self, code) -> str:
         if code == C.R_FALL_HEAD:
             return (f"head top {self.point('head_top')[2]:.3f} m below the fall height "
@@ -387,25 +441,33 @@ class Plant:
                                  constraint_work=b[C.B_CON], stop_work=b[C.B_STOP])
 
     def _collect_events(self, t0_ns: int, elapsed: float):
-        f = other(self.root.side)
         for i in range(int(self._evn[0])):
             kind, arg, t = int(self._ev[i, 0]), int(self._ev[i, 1]), self._ev[i, 2]
-            name = C.EVENT_NAMES.get(kind, str(kind))
-            side = self.root.side if name.startswith("support") else f
-            detail = ""
-            if name in ("touchdown", "liftoff", "free_stick"):
-                detail = ("toe", "heel")[arg]
-            elif name.startswith("stop"):
-                st = self.stops[arg]
-                detail = f"{st.joint} {'<=' if st.upper else '>='} {st.limit}"
-                side = st.joint.split("_")[0] if "_" in st.joint else ""
-            elif name.endswith("slip"):
-                detail = f"sign {arg:+d}"
-            elif name == "support_point":
-                detail = self.root.pivot
-            elif name == "inconsistent_contact":
-                detail = C.INCONSISTENT_DETAIL[arg]
-            self.events.append(Event(t0_ns + int(round((elapsed + t) * 1e9)), name, side, detail))
+            self.events.append(self._decode_event(t0_ns + int(round((elapsed + t) * 1e9)), kind, arg))
+
+    def record_events(self, rows: np.ndarray) -> None:
+        """Append the kernel events ``rows`` (t_ns, kind, arg), met with the current root."""
+        for t_ns, kind, arg in rows:
+            self.events.append(self._decode_event(int(t_ns), int(kind), int(arg)))
+
+    def _decode_event(self, t_ns: int, kind: int, arg: int) -> Event:
+        """The one decoder of a kernel event (``C.EVENT_NAMES``) into an :class:`Event`."""
+        name = C.EVENT_NAMES.get(kind, str(kind))
+        side = self.root.side if name.startswith("support") else other(self.root.side)
+        detail = ""
+        if name in ("touchdown", "liftoff", "free_stick"):
+            detail = ("toe", "heel")[arg]
+        elif name.startswith("stop"):
+            st = self.stops[arg]
+            detail = f"{st.joint} {'<=' if st.upper else '>='} {st.limit}"
+            side = st.joint.split("_")[0] if "_" in st.joint else ""
+        elif name.endswith("slip"):
+            detail = f"sign {arg:+d}"
+        elif name == "support_point":
+            detail = self.root.pivot
+        elif name == "inconsistent_contact":
+            detail = C.INCONSISTENT_DETAIL[arg]
+        return Event(t_ns, name, side, detail)
 
     def _exchange_allowed(self, t_ns: int) -> bool:
         last = self.exchange_times_ns[-1] if self.exchange_times_ns else 0

@@ -47,7 +47,7 @@ def soft_params(model):
 def in_process(model, params, duration_ns):
     """The in-process loop, stepped chunk by chunk of one period so that the torque of every
     period can be read (ClosedLoop.run calls progress after every chunk); returns
-    (summary without wall fields, log, torques).  CHUNK = 1 changes nothing: a chunk
+    (summary without wall fields, log, torques, events).  CHUNK = 1 changes nothing: a chunk
     boundary only syncs the books."""
     out = []
     for chunk in (ClosedLoop.CHUNK, 1):
@@ -58,10 +58,10 @@ def in_process(model, params, duration_ns):
         s = summarize(res.plant, res.log, case=5, kpz=params.kp[2], d=params.d,
                       duration_s=duration_ns / 1e9, wall_time_s=1.0)
         s['vision'] = {'mode': 'ideal'}       # as run_walk adds it (ideal vision)
-        out.append((_nowall(s), res.log, np.array(taus)))
-    (s0, log0, _), (s1, log1, taus1) = out
-    assert s0 == s1 and np.array_equal(log0, log1)
-    return s1, log1, taus1
+        out.append((_nowall(s), res.log, np.array(taus), res.plant.events))
+    (s0, log0, _, ev0), (s1, log1, taus1, ev1) = out
+    assert s0 == s1 and np.array_equal(log0, log1) and ev0 == ev1
+    return s1, log1, taus1, ev1
 
 
 def _nowall(s):
@@ -85,9 +85,11 @@ def run(model, tmp_path_factory):
 
 
 def test_graph_equals_in_process_loop(model, run):
-    s_ref, log_ref, tau_ref = in_process(model, run['params'], DURATION_NS)
+    s_ref, log_ref, tau_ref, ev_ref = in_process(model, run['params'], DURATION_NS)
     res = run['res']
     assert _nowall(run['summary']) == s_ref
+    # one event decoder (the plant's): the node graph's events are the loop's, details included
+    assert res.plant.events == ev_ref
     assert res.log.shape == log_ref.shape and np.array_equal(res.log, log_ref)
     assert res.torques.shape == tau_ref.shape
     assert np.array_equal(res.torques, tau_ref)          # bitwise, every period
@@ -108,7 +110,8 @@ def test_graph_equals_in_process_loop_paper_case(model, tmp_path):
     params = control_params(model.config, case=5)
     summary, res = run_graph(model, params, 500_000_000, None, record=False, case=5,
                              keep_torques=True)
-    s_ref, log_ref, tau_ref = in_process(model, params, 500_000_000)
+    s_ref, log_ref, tau_ref, ev_ref = in_process(model, params, 500_000_000)
+    assert res.plant.events == ev_ref
     assert _nowall(summary) == s_ref
     assert np.array_equal(res.log, log_ref) and np.array_equal(res.torques, tau_ref)
 

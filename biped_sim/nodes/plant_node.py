@@ -278,7 +278,7 @@ class PlantNode(NodeBase):
         if pl.root.side != self._last_side:
             self._last_side = pl.root.side
             pub['/gait/support_side'].publish(w.string(pl.root.side))
-        mkey = (pl._mode.tobytes(), pl.root.pivot)
+        mkey = pl.mode_key()
         if mkey != self._last_mode_key:
             self._last_mode_key = mkey
             name = pl.gait_mode().name
@@ -373,7 +373,7 @@ class PlantNode(NodeBase):
         tau = np.zeros(pl.tree.n)
         tau[info.perm] = info.sgn * self._cmd
         WR, Wp = self._frames()
-        log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl._mode, pl.W_p_root, np.int64(info.head_body),
+        log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root, np.int64(info.head_body),
                  info.head_off, pl.root.side == 'right', np.int64(pl.t_ns), WR, Wp, self.log,
                  self._log_n)
         if self.keep_torques:
@@ -488,7 +488,7 @@ class PlantNode(NodeBase):
         K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
         C.world_frames(scratch.kt, ws, WR, Wp)
         log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
-        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch._mode,
+        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch.kernel_buffers().mode,
                  scratch.W_p_root, np.int64(info.head_body), info.head_off,
                  scratch.root.side == 'right', np.int64(0), WR, Wp, log, cnt)
         scratch.step(tau=np.zeros(n))
