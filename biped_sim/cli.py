@@ -99,15 +99,12 @@ def cmd_bench(args) -> int:
 # --------------------------------------------------------------------------- entry point
 
 def _import_extensions():
-    """Modules that register further subcommands and benchmark groups."""
-    import importlib
-    for mod in ("biped_control.cli", "biped_sim.cli_hybrid", "biped_sim.cli_nodes",
-                "biped_sim.cli_analysis", "biped_vision.cli_vision"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name != mod:
-                raise
+    """Import the modules that register further subcommands and benchmark groups.  Each
+    imports :func:`command` from this module, so they are imported here, when the parser
+    is built, not at the top; a missing one is an error."""
+    import biped_control.cli  # noqa: F401
+    from . import cli_nodes  # noqa: F401
+    from . import cli_analysis  # noqa: F401
 
 
 def build_parser() -> argparse.ArgumentParser:
