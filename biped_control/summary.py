@@ -20,11 +20,14 @@ Definitions:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Optional, Sequence, Tuple
+
 import numpy as np
 
-from biped_sim.plant import Plant
+from biped_sim.plant import EnergyBooks, Plant
 
-from .loop import L_PABS, L_PELVY, L_PPOS, L_T, LOG_NAMES, mode_name
+from .loop import L_MODE, L_PABS, L_PELVY, L_PPOS, L_T, LOG_NAMES, mode_name
 
 SUMMARY_FIELDS = (
     "case", "kpz", "d", "duration_s", "fell", "fall_time_s", "fall_reason", "interrupted", "steps",
@@ -37,39 +40,50 @@ SUMMARY_FIELDS = (
 )
 
 
-def _count(events, kinds) -> int:
-    return sum(1 for e in events if e.kind in kinds)
+@dataclass(frozen=True)
+class RunFacts:
+    """What a walk summary is computed from, whether the run is in memory (:func:`summarize`)
+    or read back from its bag (``analysis.report.summary_of``): one set of definitions."""
+    t_ns: int                       # simulated time at the end [ns]
+    dt_ns: int                      # sampling time [ns]
+    log: np.ndarray                 # rows of LOG_NAMES
+    books: EnergyBooks              # at the end of the run [J]
+    E_Q0: float                     # initial mechanical energy [J]
+    E_Q: float                      # final mechanical energy [J]
+    steps: int                      # support exchanges
+    support_positions: Sequence[float]   # forward (y) support-ankle positions [m]
+    event_kinds: Sequence[str]      # kinds of the hybrid events, in order
+    fall: Optional[Tuple[int, str]]  # the robot's fall: (t_ns, reason), or None
+    simulator_failure: Optional[str]  # why the simulator ended the run, or None
+    pull: Tuple[float, float, float]  # support pull: time [s], impulse [N s], min force [N]
 
 
-def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, duration_s: float,
-              wall_time_s: float, interrupted: bool = False) -> dict:
-    """The summary.json fields from the plant's books and events and the run's log."""
-    b = plant.books
-    T = plant.t_ns * 1e-9
-    E_Q = plant.mechanical_energy()
-    steps = plant.steps
-    pos = np.asarray(plant.support_positions)
+def summary_fields(f: RunFacts, *, case, kpz, d, duration_s, interrupted: bool,
+                   wall_time_s: Optional[float]) -> dict:
+    """The SUMMARY_FIELDS of a run (the module doc has the definitions)."""
+    b = f.books
+    T = f.t_ns * 1e-9
+    E_Q = f.E_Q
+    log = f.log
+    pos = np.asarray(f.support_positions)
     step_len = float(np.mean(np.diff(pos))) if len(pos) > 1 else 0.0
-    pel = log[:, L_PELVY] if len(log) else np.zeros(1)
-    progress = float(pel[-1] - pel[0]) if len(log) else 0.0
+    progress = float(log[-1, L_PELVY] - log[0, L_PELVY]) if len(log) else 0.0
     tiptoe = 0.0
     if len(log):
-        codes = log[:, 8].astype(int)
-        dt = plant.dt_ns * 1e-9
+        codes = log[:, L_MODE].astype(int)
+        dt = f.dt_ns * 1e-9
         tiptoe = float(np.sum((codes % 3) != 0) * dt)   # support on its toe or heel (point contact)
-    fell = plant.robot_fell
-    sim = plant.fallen if (plant.fallen is not None and plant.fallen.simulator) else None
-    pull = plant.support_pull
+    kinds = f.event_kinds
     out = {
         "case": case, "kpz": kpz, "d": d, "duration_s": duration_s,
-        "fell": fell,
-        "fall_time_s": plant.fallen.t_ns * 1e-9 if fell else None,
-        "fall_reason": plant.fallen.reason if fell else None,
+        "fell": f.fall is not None,
+        "fall_time_s": f.fall[0] * 1e-9 if f.fall is not None else None,
+        "fall_reason": f.fall[1] if f.fall is not None else None,
         "interrupted": interrupted,
-        "steps": steps, "step_length_m": step_len,
+        "steps": f.steps, "step_length_m": step_len,
         "velocity_mps": progress / T if T > 0 else 0.0,
         "input_energy_j": b.input,
-        "initial_mechanical_energy_j": plant.E_Q0,
+        "initial_mechanical_energy_j": f.E_Q0,
         "mechanical_energy_j": E_Q,
         "energy_utilization": E_Q / b.input if abs(b.input) > 1e-6 else None,
         "average_power_signed_w": b.input / T if T > 0 else 0.0,
@@ -77,26 +91,42 @@ def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, dura
         "average_power_positive_w": float(np.mean(log[:, L_PPOS])) if len(log) else 0.0,
         "viscous_loss_j": b.viscous, "friction_loss_j": b.friction,
         "impact_loss_j": b.impact, "stop_impact_loss_j": b.stop_impact,
-        "energy_residual_j": b.input - (E_Q - plant.E_Q0) - b.losses(),
-        "slip_events": _count(plant.events, ("free_slip", "support_slip")),
+        "energy_residual_j": b.input - (E_Q - f.E_Q0) - b.losses(),
+        "slip_events": sum(1 for k in kinds if k in ("free_slip", "support_slip")),
         "tiptoe_time_s": tiptoe,
         "forward_progress_m": progress,
         "simulated_time_s": T,
         "wall_time_s": wall_time_s,
-        "real_time_factor": T / wall_time_s if wall_time_s > 0 else None,
-        "simulator_failure": None if sim is None else sim.reason,
-        "support_pull_time_s": pull.time_s, "support_pull_impulse_ns": pull.impulse_ns,
-        "support_pull_min_force_n": pull.min_force_n, "support_pulls": pull.episodes,
-        "inconsistent_contacts": _count(plant.events, ("inconsistent_contact",)),
+        "real_time_factor": T / wall_time_s if wall_time_s is not None and wall_time_s > 0 else None,
+        "simulator_failure": f.simulator_failure,
+        "support_pull_time_s": f.pull[0], "support_pull_impulse_ns": f.pull[1],
+        "support_pull_min_force_n": f.pull[2], "support_pulls": sum(1 for k in kinds if k == "support_pull"),
+        "inconsistent_contacts": sum(1 for k in kinds if k == "inconsistent_contact"),
     }
     return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in out.items()}
+
+
+def summarize(plant: Plant, log: np.ndarray, *, case, kpz: float, d: float, duration_s: float,
+              wall_time_s: float, interrupted: bool = False) -> dict:
+    """The summary.json fields from the plant's books and events and the run's log."""
+    fell = plant.robot_fell
+    sim = plant.fallen if (plant.fallen is not None and plant.fallen.simulator) else None
+    pull = plant.support_pull
+    facts = RunFacts(t_ns=plant.t_ns, dt_ns=plant.dt_ns, log=log, books=plant.books, E_Q0=plant.E_Q0,
+                     E_Q=plant.mechanical_energy(), steps=plant.steps, support_positions=plant.support_positions,
+                     event_kinds=[e.kind for e in plant.events],
+                     fall=(plant.fallen.t_ns, plant.fallen.reason) if fell else None,
+                     simulator_failure=None if sim is None else sim.reason,
+                     pull=(pull.time_s, pull.impulse_ns, pull.min_force_n))
+    return summary_fields(facts, case=case, kpz=kpz, d=d, duration_s=duration_s, interrupted=interrupted,
+                          wall_time_s=wall_time_s)
 
 
 def gait_timeline(log: np.ndarray) -> list[tuple[float, str]]:
     """(start time [s], mode name) of every gait-mode segment of a run."""
     out = []
     last = None
-    for t_ns, code in zip(log[:, L_T], log[:, 8]):
+    for t_ns, code in zip(log[:, L_T], log[:, L_MODE]):
         if code != last:
             out.append((t_ns * 1e-9, mode_name(int(code))))
             last = code
@@ -111,4 +141,4 @@ def step_table(plant: Plant) -> list[dict]:
              "step_length_m": pos[i] - pos[i - 1]} for i in range(1, len(pos))]
 
 
-__all__ = ["SUMMARY_FIELDS", "summarize", "gait_timeline", "step_table", "LOG_NAMES"]
+__all__ = ["SUMMARY_FIELDS", "RunFacts", "summary_fields", "summarize", "gait_timeline", "step_table", "LOG_NAMES"]

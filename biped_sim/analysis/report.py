@@ -69,9 +69,10 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from biped_control.loop import L_PABS, L_PELVY, L_PIVTOE, L_PPOS, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
-from biped_control.summary import SUMMARY_FIELDS, step_table
+from biped_control.loop import L_PIVTOE, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
+from biped_control.summary import SUMMARY_FIELDS, RunFacts, step_table, summary_fields
 from biped_control.walk import settle_time
+from biped_sim.plant import EnergyBooks
 
 from .floquet import analyse_cycle
 from .replay import LOG_COLS, QLOG_EVERY, Replay
@@ -136,61 +137,23 @@ def vision_of(rep: Replay) -> dict:
 
 def summary_of(rep: Replay) -> dict:
     """The walk summary (SUMMARY_FIELDS + settle_time_s) from the replay; see the module doc."""
-    log = rep.log
-    T = rep.t_end_ns * 1e-9
     e = rep.energy or {}
-    b_in = e.get('input', 0.0)
-    E_Q = e.get('mechanical', 0.0)
-    E_Q0 = e.get('initial_mechanical', 0.0)
-    losses = (e.get('viscous', 0.0) + e.get('friction', 0.0) + e.get('impact', 0.0) + e.get('stop_impact', 0.0)
-              - e.get('constraint_work', 0.0) - e.get('stop_work', 0.0))
-    pos = np.asarray(rep.support_positions)
-    steps = max(len(rep.footsteps) - 1, 0)
-    step_len = float(np.mean(np.diff(pos))) if len(pos) > 1 else 0.0
-    progress = float(log[-1, L_PELVY] - log[0, L_PELVY]) if len(log) else 0.0
-    tiptoe = 0.0
-    if len(log):
-        codes = log[:, 8].astype(int)
-        dt = rep.dt_ns * 1e-9
-        tiptoe = float(np.sum((codes % 3) != 0) * dt)
+    books = EnergyBooks(input=e.get('input', 0.0), viscous=e.get('viscous', 0.0), friction=e.get('friction', 0.0),
+                        impact=e.get('impact', 0.0), stop_impact=e.get('stop_impact', 0.0),
+                        constraint_work=e.get('constraint_work', 0.0), stop_work=e.get('stop_work', 0.0))
     fall = rep.fall
     end = rep.run_end
-    ev_kinds = [ev.kind for ev in rep.events]
-    kpz = _custom(rep, 'kpz', float)
-    d = _custom(rep, 'd', float)
-    case = _custom(rep, 'case', int)
-    out = {
-        "case": case, "kpz": kpz, "d": d, "duration_s": _custom(rep, 'duration_s', float),
-        "fell": fall is not None,
-        "fall_time_s": None if fall is None else fall.t_ns * 1e-9,
-        "fall_reason": None if fall is None else fall.detail,
-        "interrupted": end is not None and end.detail == 'interrupted',
-        "steps": steps, "step_length_m": step_len,
-        "velocity_mps": progress / T if T > 0 else 0.0,
-        "input_energy_j": b_in,
-        "initial_mechanical_energy_j": E_Q0,
-        "mechanical_energy_j": E_Q,
-        "energy_utilization": E_Q / b_in if abs(b_in) > 1e-6 else None,
-        "average_power_signed_w": b_in / T if T > 0 else 0.0,
-        "average_power_abs_w": float(np.mean(log[:, L_PABS])) if len(log) else 0.0,
-        "average_power_positive_w": float(np.mean(log[:, L_PPOS])) if len(log) else 0.0,
-        "viscous_loss_j": e.get('viscous', 0.0), "friction_loss_j": e.get('friction', 0.0),
-        "impact_loss_j": e.get('impact', 0.0), "stop_impact_loss_j": e.get('stop_impact', 0.0),
-        "energy_residual_j": b_in - (E_Q - E_Q0) - losses,
-        "slip_events": sum(1 for k in ev_kinds if k in ("free_slip", "support_slip")),
-        "tiptoe_time_s": tiptoe,
-        "forward_progress_m": progress,
-        "simulated_time_s": T,
-        "wall_time_s": None,
-        "real_time_factor": None,
-        "simulator_failure": None if rep.simulator_failure is None else rep.simulator_failure.detail,
-        "support_pull_time_s": e.get('support_pull_time', 0.0),
-        "support_pull_impulse_ns": e.get('support_pull_impulse', 0.0),
-        "support_pull_min_force_n": e.get('support_pull_min_force', 0.0),
-        "support_pulls": sum(1 for k in ev_kinds if k == 'support_pull'),
-        "inconsistent_contacts": sum(1 for k in ev_kinds if k == 'inconsistent_contact'),
-    }
-    out = {k: (float(v) if isinstance(v, np.floating) else v) for k, v in out.items()}
+    facts = RunFacts(t_ns=rep.t_end_ns, dt_ns=rep.dt_ns, log=rep.log, books=books,
+                     E_Q0=e.get('initial_mechanical', 0.0), E_Q=e.get('mechanical', 0.0),
+                     steps=max(len(rep.footsteps) - 1, 0), support_positions=rep.support_positions,
+                     event_kinds=[ev.kind for ev in rep.events],
+                     fall=None if fall is None else (fall.t_ns, fall.detail),
+                     simulator_failure=None if rep.simulator_failure is None else rep.simulator_failure.detail,
+                     pull=(e.get('support_pull_time', 0.0), e.get('support_pull_impulse', 0.0),
+                           e.get('support_pull_min_force', 0.0)))
+    out = summary_fields(facts, case=_custom(rep, 'case', int), kpz=_custom(rep, 'kpz', float),
+                         d=_custom(rep, 'd', float), duration_s=_custom(rep, 'duration_s', float),
+                         interrupted=end is not None and end.detail == 'interrupted', wall_time_s=None)
     assert tuple(out) == SUMMARY_FIELDS
     out["vision"] = vision_of(rep)
     out["settle_time_s"] = settle_time(SimpleNamespace(plant=_steps_of(rep)))
