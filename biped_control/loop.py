@@ -20,45 +20,16 @@ import numba as nb
 import numpy as np
 
 from biped_sim import contact as C
-from biped_sim.kernel import _JIT
+from biped_sim.contact import world_frames
+from biped_sim.frames import matrix_from_quat, point_world, quat_from_matrix
+from biped_sim.kernel import _JIT, _joint_transforms
+from biped_sim.log import L_LEN, log_step
 from biped_sim.model import Model
 from biped_sim.plant import Plant
 
-from biped_sim.contact import world_frames
-from biped_sim.kernel import _joint_transforms
-
-from .compiled import (I_REF, P_OFF, combined_torque_est_k, combined_torque_k, kinematic_head_k, pack_params,
-                       reference_k, root_change_shift, support_reference_k, tree_points)
-from .head_feedback import HeadFeedback
+from .compiled import combined_torque_est_k, combined_torque_k, kinematic_head_k, tree_points
+from .core import ControllerCore
 from .params import ControlParams
-
-# log columns (one row per sampling period, at the start of the period)
-(L_T, L_Q8, L_QD8, L_HEADZ, L_WAISTZ, L_PIN, L_PABS, L_PPOS, L_MODE, L_SIDE, L_PELVY, L_HEADY, L_PIVTOE,
- L_ROOT) = range(14)
-L_Q = L_ROOT + 3          # the tree coordinates q[0..17] (for stick figures and replay)
-L_LEN = L_Q + 18
-LOG_NAMES = ("t", "q8", "q8_dot", "head_z", "waist_z", "power", "power_abs", "power_pos", "mode", "support_right",
-             "pelvis_y", "head_y", "pivot_toe", "root_x", "root_y", "root_z") + tuple(f"q{i}" for i in range(18))
-SUPPORT_CONTACT = ("flat", "toe", "heel")
-FREE_CONTACT = ("air", "toe", "heel", "flat")
-
-
-@nb.njit(**_JIT)
-def mode_code(mode, pivot_is_toe):
-    sc = 0 if mode[C.M_Q1] == 0 else (1 if pivot_is_toe else 2)
-    ss = mode[C.M_Y1]
-    ct, ch = mode[C.M_CT], mode[C.M_CH]
-    fc = 3 if (ct == 1 and ch == 1) else (1 if ct == 1 else (2 if ch == 1 else 0))
-    fsl = 1 if (fc > 0 and mode[C.M_FT] == C.SLIP) else 0
-    return sc + 3 * ss + 6 * fc + 24 * fsl
-
-
-def mode_name(code: int) -> str:
-    code = int(code)
-    sc, ss, fc, fsl = code % 3, (code // 3) % 2, (code // 6) % 4, code // 24
-    sup = f"{SUPPORT_CONTACT[sc]}-{'slip' if ss else 'stick'}"
-    free = "air" if fc == 0 else f"{FREE_CONTACT[fc]}-{'slip' if fsl else 'stick'}"
-    return f"{sup}/{free}"
 
 
 @nb.njit(**_JIT)
@@ -112,52 +83,6 @@ def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_of
     return C.R_DONE, n_steps, 0.0
 
 
-@nb.njit(**_JIT)
-def _pt(WR, Wp, b, off, out):
-    C.point_world(WR, Wp, b, off, out)
-
-
-@nb.njit(**_JIT)
-def log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n):
-    """Append one log row (LOG_NAMES) for the state at the start of a period under ``tau``.
-    WR, Wp must hold the world frames of ``q`` (as after the controller)."""
-    n = q.shape[0]
-    i = log_n[0]
-    if i >= log.shape[0]:
-        return
-    P = np.empty(3)
-    pin = 0.0
-    pabs = 0.0
-    ppos = 0.0
-    for j in range(n):
-        pw = tau[j] * qd[j]
-        pin += pw
-        pabs += abs(pw)
-        if pw > 0.0:
-            ppos += pw
-    log[i, L_T] = t_ns
-    log[i, L_Q8] = q[8]
-    log[i, L_QD8] = qd[8]
-    _pt(WR, Wp, head_body, head_off, P)
-    log[i, L_HEADZ] = P[2] + W_p_root[2]
-    log[i, L_HEADY] = P[1] + W_p_root[1]
-    # waist height: the pelvis centre of mass (body 4)
-    _pt(WR, Wp, 4, kt.com[4], P)
-    log[i, L_WAISTZ] = P[2] + W_p_root[2]
-    log[i, L_PELVY] = P[1] + W_p_root[1]
-    log[i, L_PIN] = pin
-    log[i, L_PABS] = pabs
-    log[i, L_PPOS] = ppos
-    log[i, L_MODE] = mode_code(mode, geo.pivot_is_toe)
-    log[i, L_SIDE] = 1.0 if support_right else 0.0
-    log[i, L_PIVTOE] = 1.0 if geo.pivot_is_toe else 0.0
-    for r in range(3):
-        log[i, L_ROOT + r] = W_p_root[r]
-    for j in range(n):
-        log[i, L_Q + j] = q[j]
-    log_n[0] = i + 1
-
-
 @dataclass
 class LoopResult:
     """What a closed-loop run leaves: the plant (final state, events, books), the log
@@ -185,105 +110,62 @@ class ClosedLoop:
         cap = log_capacity if log_capacity is not None else self.duration_ns // dt + 2
         self.log = np.zeros((cap, L_LEN))
         self._log_n = np.zeros(1, dtype=np.int64)
-        self.p, self.iv = pack_params(params)
-        self.ctl = np.zeros(4)
         self._ev_all = np.zeros((4096, 3), dtype=np.int64)
         self._ev_all_n = np.zeros(1, dtype=np.int64)
-        self._tau = np.zeros(18)
-        self._WR = np.zeros((18, 3, 3))
-        self._Wp = np.zeros((18, 3))
-        self._row = np.zeros(18)
-        self._qc = np.zeros(18)
-        self._vW = np.zeros(3)
-        self._vc = np.zeros(3)
-        self._vmode = np.int64(0)
         self.vision = None          # biped_vision.simulated.SimulatedVision (camera mode)
-        self.feedback = None        # HeadFeedback (camera mode)
+        pl = self.plant
+        feedback = None
         if vision is not None and vision.camera:
             from biped_vision.simulated import SimulatedVision
 
-            pl = self.plant
             self.vision = SimulatedVision(vision, dt_ns=dt)
-            self.feedback = HeadFeedback(policy=vision.policy,
-                                         W_support0=pl.W_p_root + np.array([0.0, pl.q[0], 0.0]))
+            feedback = ControllerCore.initial_feedback(policy=vision.policy, q=pl.q, W_p_root=pl.W_p_root)
             self._next_vision = 0
-            self._sync_feedback()
-        self._root = self.plant.root
+        self.core = ControllerCore(params, n=pl.tree.n, feedback=feedback)
+        self._root = pl.root
         self._refresh_tree()
-        # the first reference: the support foot's point at t = 0 (t2 = 0), no slide
-        self.ctl[0] = 0.0
-        self.ctl[1:4] = self._reference_now(sliding=False)
+        self.core.start(pl.kt, pl.q, pl.W_p_root, ref_off=self.ref_off)
+
+    @property
+    def feedback(self):
+        """The camera feedback (:class:`~biped_control.head_feedback.HeadFeedback`), or None."""
+        return self.core.feedback
 
     def _refresh_tree(self):
         pl = self.plant
         self.head_body, self.head_off, self.ref_off = tree_points(pl.tree, self.params)
 
-    def _controller_state(self):
-        """(q, W_p_root) as the controller sees them: the true state, or in camera mode the
-        coordinates without the slip and the dead-reckoned support point."""
-        pl = self.plant
-        if self.feedback is None:
-            return pl.q, pl.W_p_root
-        self._qc[:] = pl.q
-        self._qc[0] = 0.0
-        return self._qc, self.feedback.W_est
-
-    def _sync_feedback(self):
-        fb = self.feedback
-        self._vW[:] = fb.W_est
-        self._vc[:] = fb.vc
-        self._vmode = np.int64(fb.vmode)
-
-    def _reference_now(self, *, sliding: bool = True) -> np.ndarray:
-        """psi's reference now: the sliding one, or the support foot's own point."""
-        pl = self.plant
-        q, W = self._controller_state()
-        _joint_transforms(pl.kt, q, pl.ws.R, pl.ws.ph)
-        world_frames(pl.kt, pl.ws, self._WR, self._Wp)
-        out = np.zeros(3)
-        if sliding:
-            reference_k(q, W, pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
-                        self.ref_off, self._WR, self._Wp, out)
-        else:
-            support_reference_k(q, W, self.iv[I_REF], self.ref_off, self.p[P_OFF], self._WR,
-                                self._Wp, out)
-        return out
-
     def _on_exchange(self, plant: Plant, t_ns: int):
-        # psi's reference slides from where it is now (on the old support) to the new support
-        self.ctl[1:4] = self._reference_now()
-        self.ctl[0] = t_ns * 1e-9
+        self.core.on_exchange(plant.kt, plant.q, plant.W_p_root, t_ns=plant.t_ns, t_exchange_ns=t_ns,
+                              ref_off=self.ref_off)
 
     def _after_step(self):
-        """Camera mode: a change of support point moves the dead-reckoned one (encoders)."""
         pl = self.plant
         if pl.root != self._root:
-            if self.feedback is not None:
-                q, _ = self._controller_state()
-                self.feedback.on_support_change(root_change_shift(tree=pl.tree, kt=pl.kt, q=q, old_root=self._root,
-                                                                  ws=pl.ws, WR=self._WR, Wp=self._Wp))
-                self._sync_feedback()
+            self.core.on_support_change(tree=pl.tree, kt=pl.kt, q=pl.q, old_root=self._root)
             self._root = pl.root
+
+    def _true_frames(self):
+        """World frames of the true state into the core's WR, Wp (the log is of the true state)."""
+        pl, core = self.plant, self.core
+        _joint_transforms(pl.kt, pl.q, core.ws.R, core.ws.ph)
+        world_frames(pl.kt, core.ws, core.WR, core.Wp)
 
     def _vision_now(self):
         """Camera mode, at a capture or release instant (start of the period): the kinematic
         head point for predict, and the camera's update with the true head pose (as the plant
         node publishes it on /head_pose/ground_truth).  Returns the released estimate."""
-        from biped_sim.nodes.plant_node import point_world as point_world_py
-        from biped_sim.nodes.wire import matrix_from_quat, quat_from_matrix
-
-        pl = self.plant
+        pl, core = self.plant, self.core
         t = pl.t_ns
         hb = int(self.head_body)
         if self.vision.is_capture(t):
-            q, W = self._controller_state()
+            q, W = core.coordinates(pl.q, pl.W_p_root)
             K = np.zeros(3)
-            kinematic_head_k(pl.kt, q, W, np.int64(hb), self.head_off, pl.ws, self._WR, self._Wp, K)
+            kinematic_head_k(pl.kt, q, W, np.int64(hb), self.head_off, core.ws, core.WR, core.Wp, K)
             self.feedback.record_kinematic_head(t, K)
-        _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
-        world_frames(pl.kt, pl.ws, self._WR, self._Wp)
-        head = point_world_py(self._WR, self._Wp, hb, self.head_off, pl.W_p_root)
-        R = matrix_from_quat(quat_from_matrix(self._WR[hb]))
+        self._true_frames()
+        head = point_world(core.WR, core.Wp, hb, self.head_off, pl.W_p_root)
+        R = matrix_from_quat(quat_from_matrix(core.WR[hb]))
         est = self.vision.update(t_ns=t, W_R_H=R, W_p_H=np.array(head))
         self._next_vision = self.vision.next_call_ns(t)
         return est
@@ -323,32 +205,27 @@ class ClosedLoop:
             if pl.pending_exchange:
                 # a deferred exchange (min_step_time) is checked by Plant.finish_step at the
                 # end of every step: step one period at a time through it, like Plant.step
-                tau = np.zeros(18)
-                q, W = self._controller_state()
-                args = (pl.t_ns * 1e-9, self.ctl[0], self.ctl[1:4], pl.root.side == "right",
-                        pl.free_floating, self.p, self.iv, np.int64(self.head_body),
-                        self.head_off, self.ref_off, pl.ws, self._WR, self._Wp, self._row, tau)
-                if self.vision is None:
-                    combined_torque_k(pl.kt, q, W, *args)
-                else:
-                    combined_torque_est_k(pl.kt, q, W, self._vmode, self._vc, *args, np.zeros(3))
-                    _joint_transforms(pl.kt, pl.q, pl.ws.R, pl.ws.ph)
-                    world_frames(pl.kt, pl.ws, self._WR, self._Wp)
-                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root, np.int64(self.head_body),
-                         self.head_off, pl.root.side == "right", np.int64(pl.t_ns), self._WR, self._Wp, self.log,
-                         self._log_n)
+                core = self.core
+                tau = core.torque(pl.kt, pl.q, pl.W_p_root, t_ns=pl.t_ns, support_right=pl.root.side == "right",
+                                  free_floating=pl.free_floating, head_body=self.head_body, head_off=self.head_off,
+                                  ref_off=self.ref_off, record_head=False).copy()
+                if self.vision is not None:
+                    self._true_frames()
+                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root,
+                         np.int64(self.head_body), self.head_off, pl.root.side == "right", np.int64(pl.t_ns), core.WR,
+                         core.Wp, self.log, self._log_n)
                 pl.step(tau=tau)
                 self._refresh_tree()
             else:
-                b = pl.kernel_buffers()
+                b, core = pl.kernel_buffers(), self.core
                 code, k, used = run_chunk(
-                    pl.kt, pl.geo, pl.q, pl.qd, b.mode, b.fs, pl.W_p_root, self.ctl, self.p, self.iv,
+                    pl.kt, pl.geo, pl.q, pl.qd, b.mode, b.fs, pl.W_p_root, core.ctl, core.p, core.iv,
                     np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
                     np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, b.free_buf, b.books,
-                    b.ev, b.evn, b.forces, self._ev_all, self._ev_all_n, self.log, self._log_n, self._tau,
-                    self._WR, self._Wp, self._row, self._vmode, self._vW, self._vc, self._qc)
+                    b.ev, b.evn, b.forces, self._ev_all, self._ev_all_n, self.log, self._log_n, core.tau,
+                    core.WR, core.Wp, core.row, core.vmode, core.vW, core.vc, core.qc)
                 pl.absorb_steps(n_steps=int(k), events=self._ev_all[: int(self._ev_all_n[0])], code=int(code),
-                                used=float(used), tau=self._tau.copy())
+                                used=float(used), tau=core.tau.copy())
                 self._ev_all_n[0] = 0
                 if code != C.R_DONE:
                     self._refresh_tree()
@@ -356,7 +233,7 @@ class ClosedLoop:
             pl.check_books_if_due()
             if est is not None and not est.lost:
                 self.feedback.on_estimate(est.t_ns, est.W_p_H)
-                self._sync_feedback()
+                self.core.sync_feedback()
             if progress is not None:
                 progress(pl.t_ns)
         if self.vision is not None and not interrupted and pl.t_ns >= self._next_vision:

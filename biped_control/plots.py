@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .loop import L_HEADZ, L_PIN, L_Q8, L_QD8, L_T, L_WAISTZ, mode_name
+from biped_sim.log import L_HEADZ, L_PIN, L_Q8, L_QD8, L_T, L_WAISTZ, mode_name
 
 
 def _plt():
@@ -118,7 +118,7 @@ def stick_strip(log, path, *, model, n_frames: int = 16):
     from biped_sim.kinematics import forward_kinematics, point_position
     from biped_sim.tree import Root
 
-    from .loop import L_PIVTOE, L_Q, L_ROOT, L_SIDE
+    from biped_sim.log import L_PIVTOE, L_Q, L_ROOT, L_SIDE
     plt = _plt()
     idx = np.linspace(0, len(log) - 1, n_frames).astype(int)
     fig, ax = plt.subplots(figsize=(min(2 + 1.0 * n_frames, 24), 3.2))

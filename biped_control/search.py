@@ -30,7 +30,9 @@ import yaml
 from biped_sim.config import _NULLABLE_CHOICES, ConfigError, _PAIR_CHOICES, DEFAULT_MODEL_PATH, ModelConfig, load_model, with_choices
 from biped_sim.model import model_from_config
 
-from .loop import L_HEADZ, L_WAISTZ, ClosedLoop
+from biped_sim.log import L_HEADZ, L_WAISTZ
+
+from .loop import ClosedLoop
 from .params import control_params
 
 

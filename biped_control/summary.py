@@ -27,7 +27,7 @@ import numpy as np
 
 from biped_sim.plant import EnergyBooks, Plant
 
-from .loop import L_MODE, L_PABS, L_PELVY, L_PPOS, L_T, LOG_NAMES, mode_name
+from biped_sim.log import L_MODE, L_PABS, L_PELVY, L_PPOS, L_T, LOG_NAMES, mode_name
 
 SUMMARY_FIELDS = (
     "case", "kpz", "d", "duration_s", "fell", "fall_time_s", "fall_reason", "interrupted", "steps",

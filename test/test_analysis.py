@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biped_control.loop import L_LEN, L_PELVY, L_Q, L_WAISTZ, LOG_NAMES, mode_name
+from biped_sim.log import L_LEN, L_PELVY, L_Q, L_WAISTZ, LOG_NAMES, mode_name
 from biped_control.params import control_params
 from biped_control.summary import SUMMARY_FIELDS
 from biped_control.walk import write_outputs

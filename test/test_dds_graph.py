@@ -96,7 +96,7 @@ def in_process_torques(model, params, duration_ns):
     loop = ClosedLoop(model, params, duration_ns=duration_ns)
     loop.CHUNK = 1
     taus = []
-    res = loop.run(progress=lambda t: taus.append(loop._tau.copy()))
+    res = loop.run(progress=lambda t: taus.append(loop.core.tau.copy()))
     return np.array(taus), res
 
 

@@ -21,7 +21,7 @@ from biped_sim.kinematics import forward_kinematics, point_position
 from biped_sim.nodes import topics as T
 from biped_sim.nodes.controller_node import ControllerNode
 from biped_sim.nodes.graph import parse_urdf_joints, run_graph
-from biped_sim.nodes.wire import matrix_from_quat
+from biped_sim.frames import matrix_from_quat
 from biped_sim.ros.recorder import bag_metadata, read_bag, read_truncated_mcap
 from biped_sim.tree import Root
 from biped_sim.urdf import urdf_string
@@ -54,7 +54,7 @@ def in_process(model, params, duration_ns):
         loop = ClosedLoop(model, params, duration_ns=duration_ns)
         loop.CHUNK = chunk
         taus = []
-        res = loop.run(progress=lambda t: taus.append(loop._tau.copy()))
+        res = loop.run(progress=lambda t: taus.append(loop.core.tau.copy()))
         s = summarize(res.plant, res.log, case=5, kpz=params.kp[2], d=params.d,
                       duration_s=duration_ns / 1e9, wall_time_s=1.0)
         s['vision'] = {'mode': 'ideal'}       # as run_walk adds it (ideal vision)
@@ -222,7 +222,7 @@ def test_bag_state_reproduces_the_summary_quantities(model, run):
     # the state at every step is exact: rebuild q and compare with the plant's own log
     log = run['res'].log
     sup = [m.msg for m in by['/support/joint_states']]
-    from biped_control.loop import L_Q8, L_QD8
+    from biped_sim.log import L_Q8, L_QD8
     q8 = [js[k].position[T.JOINT_NAMES.index('waist')] for k in range(len(log))]
     assert np.array_equal(np.array(q8), log[:, L_Q8])
     assert np.array_equal(np.array([js[k].velocity[T.JOINT_NAMES.index('waist')]

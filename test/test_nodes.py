@@ -17,8 +17,8 @@ from biped_sim.nodes.graph import RobotStatePublisher, default_params_file, run_
 from biped_sim.nodes.plant_node import PlantNode
 from biped_sim.nodes.recorder_node import RecorderNode
 from biped_sim.nodes.vision_node import VisionNode
-from biped_sim.nodes.wire import (SERIALIZERS, Wire, matrix_from_quat, quat_axis_angle,
-                                  quat_from_matrix)
+from biped_sim.frames import matrix_from_quat, quat_axis_angle, quat_from_matrix
+from biped_sim.nodes.wire import SERIALIZERS, Wire
 from biped_sim.ros import ParamError
 from biped_sim.ros.messages import is_known, typestore
 from biped_sim.ros.runtime import EmbeddedContext

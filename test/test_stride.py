@@ -164,7 +164,7 @@ def _fake_replay(X, sides, *, dt_ns=200_000, step_ns=600_000_000):
     section's from X), a log and tree-coordinate log whose swings give the cycle size."""
     from types import SimpleNamespace
 
-    from biped_control.loop import L_LEN, L_Q, L_Q8, L_QD8, L_T
+    from biped_sim.log import L_LEN, L_Q, L_Q8, L_QD8, L_T
     from biped_sim.analysis.replay import LOG_COLS, QLOG_EVERY, ExchangeState
     from biped_sim.tree import Root
 

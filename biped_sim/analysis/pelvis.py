@@ -10,6 +10,7 @@ from typing import Dict
 import numpy as np
 
 from biped_sim import kernel as K
+from biped_sim.frames import point_rows
 from biped_sim.nodes import topics as T
 from biped_sim.tree import Root
 
@@ -77,12 +78,7 @@ def chain_point_rows(kt, Q: np.ndarray, W: np.ndarray, body: int, off: np.ndarra
                 acc = acc + Rp[:, r, c_] * ph[:, c_]
             pi[:, r] = pp[:, r] + acc
         WR[i], Wp[i] = Ri, pi
-    Rb, pb = WR[int(body)], Wp[int(body)]
-    o0, o1, o2 = float(off[0]), float(off[1]), float(off[2])
-    out = np.empty((m, 3))
-    for r in range(3):
-        out[:, r] = (pb[:, r] + Rb[:, r, 0] * o0 + Rb[:, r, 1] * o1 + Rb[:, r, 2] * o2) + W[:, r]
-    return out
+    return point_rows(WR[int(body)], Wp[int(body)], off, W)
 
 
 class TreeMaps:

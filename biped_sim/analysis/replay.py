@@ -8,7 +8,7 @@ from the recorded messages alone what :func:`biped_control.summary.summarize` an
 need:
 
 * the closed-loop log, one row per sampling period ``k`` (columns ``LOG_NAMES[:16]`` of
-  :mod:`biped_control.loop`: t, q8, q8_dot, head z, waist z, power (signed, absolute,
+  :mod:`biped_sim.log`: t, q8, q8_dot, head z, waist z, power (signed, absolute,
   positive part), gait-mode code, support side, pelvis y, head y, pivot, tree root x/y/z),
   from the state at ``t_k`` (``/joint_states`` + ``/support/joint_states`` -> the tree
   coordinates q, q_dot of ``model.tree(Root(side, pivot))``, tree angle = sign * anatomical
@@ -51,7 +51,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from biped_control.loop import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY, L_PIN, L_PIVTOE, L_PPOS, \
+from biped_sim.log import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY, L_PIN, L_PIVTOE, L_PPOS, \
     L_Q, L_Q8, L_QD8, L_ROOT, L_SIDE, L_T, L_WAISTZ, FREE_CONTACT, SUPPORT_CONTACT
 from biped_sim.nodes import topics as T
 from biped_sim.tree import Root
@@ -214,7 +214,7 @@ class Replay:
 
 
 def mode_code_of(name: str) -> int:
-    """The log's gait-mode code (``biped_control.loop.mode_code``) of a /gait/mode name
+    """The log's gait-mode code (``biped_sim.log.mode_code``) of a /gait/mode name
     (the inverse of ``mode_name``): ``<flat|toe|heel>-<stick|slip>/<air | toe|heel|flat-stick|slip>``."""
     sup, _, free = name.partition('/')
     sc_name, _, ss_name = sup.partition('-')

@@ -69,7 +69,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from biped_control.loop import L_PIVTOE, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
+from biped_sim.log import L_PIVTOE, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
 from biped_control.summary import SUMMARY_FIELDS, RunFacts, step_table, summary_fields
 from biped_control.walk import settle_time
 from biped_sim.plant import EnergyBooks

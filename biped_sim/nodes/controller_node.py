@@ -1,8 +1,9 @@
 """The ``controller`` node: Visual Lifting + feedforward (``ros2 run vla_biped controller``).
 
-A thin adapter over the compiled controller of the in-process loop
-(:func:`biped_control.compiled.combined_torque_k`, Eq. 24), called with exactly the inputs
-``biped_control.loop.run_chunk`` gives it, rebuilt from the topics:
+A thin adapter over the controller core of the in-process loop
+(:class:`biped_control.core.ControllerCore`: Eq. 24's torque, psi's reference slide, the
+camera feedback), called with exactly the inputs ``biped_control.loop.ClosedLoop`` gives it,
+rebuilt from the topics:
 
 * q (tree order, 18): the 16 anatomical angles of ``/joint_states`` (tree angle = sign *
   anatomical angle -- exact in float64) and y1, q1 from ``/support/joint_states``, whose
@@ -10,9 +11,9 @@ A thin adapter over the compiled controller of the in-process loop
   ``W_p_root`` (exact copies of the plant's floats);
 * free floating (the free foot has no contact): from ``/gait/mode`` (free part ``air``);
 * psi's reference slide (t2, W_start): restarted at every support exchange from the
-  pre-exchange state of ``/gait/exchange_state`` exactly as ``ClosedLoop._on_exchange``
-  does (``reference_k`` with the tree of that state, at the time of the period in progress);
-  at the first state: the reference of the initial state, as ``ClosedLoop.__init__``;
+  pre-exchange state of ``/gait/exchange_state`` (``ControllerCore.on_exchange`` with the
+  tree of that state, at the time of the period in progress); at the first state: the
+  reference of the initial state (``ControllerCore.start``);
 * the head point: from the vision node's ``/head_pose``.  ``head_source: vision`` (ideal
   vision): the measurement of the same stamp is awaited; the compiled function computes the
   true head point from the state; with ideal vision the measurement is bit-identical to it
@@ -22,8 +23,8 @@ A thin adapter over the compiled controller of the in-process loop
   ``head_source: estimate`` (camera vision): the newest estimate received is used, with the
   dead-reckoned support point and without the slip, as
   :class:`biped_control.head_feedback.HeadFeedback` describes (``estimate_policy`` hold |
-  predict); ``combined_torque_est_k`` is called with exactly the inputs the in-process loop
-  (``ClosedLoop(vision=...)``) gives it.
+  predict), through the same ``ControllerCore`` as the in-process loop
+  (``ClosedLoop(vision=...)``).
 
 It answers every state set {``/joint_states``, ``/support/joint_states``, ``/head_pose``}
 of one stamp that falls on a control instant with one ``/effort_controller/commands``
@@ -42,14 +43,12 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from biped_control.compiled import (I_REF, P_OFF, REF_KINDS, combined_torque_est_k,
-                                    combined_torque_k, pack_params, reference_k, root_change_shift,
-                                    support_reference_k, tree_points)
-from biped_control.head_feedback import HeadFeedback
+from biped_control.compiled import REF_KINDS, tree_points
+from biped_control.core import ControllerCore
 from biped_control.errors import ControlError
 from biped_control.params import ControlParams, control_params
-from biped_sim import contact as C
 from biped_sim import kernel as K
+from biped_sim.frames import point_world
 from biped_sim.model import Model
 from biped_sim.ros import ParamError
 from biped_sim.ros.runtime import RCLPY, NodeBase, run_node
@@ -57,7 +56,7 @@ from biped_sim.tree import Root
 
 from . import topics as T
 from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
-from .plant_node import control_steps, model_for, point_world
+from .plant_node import control_steps, model_for
 from .wire import Wire
 
 SIGNS = ('t2', 't3', 't5', 't6', 't7', 'w8')
@@ -119,20 +118,11 @@ class ControllerNode(NodeBase):
             raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'estimate_policy' must "
                              f'be one of {ESTIMATE_POLICIES}, got {self.estimate_policy!r}',
                              name='estimate_policy')
-        self.feedback: Optional[HeadFeedback] = None   # head_source estimate
         self._frame: Optional[str] = None
-        self._qc = np.zeros(self.model.tree().n)
-        self._K = np.zeros(3)
-        self._vc = np.zeros(3)
-        self.p, self.iv = pack_params(self.params)
         n = self.model.tree().n
-        self._ws = K.workspace(n)
-        self._WR = np.zeros((n, 3, 3))
-        self._Wp = np.zeros((n, 3))
-        self._row = np.zeros(n)
-        self._tau = np.zeros(n)
+        # the feedback (head_source estimate) is made at the first state
+        self.core = ControllerCore(self.params, n=n)
         self._q = np.zeros(n)
-        self.ctl = np.zeros(4)          # [t2 [s], W_start (3)], as ClosedLoop.ctl
         self._trees: Dict[Root, _Tree] = {}
         self._by_frame: Dict[str, _Tree] = {}
         self._cur: Optional[_Tree] = None
@@ -176,6 +166,11 @@ class ControllerNode(NodeBase):
             self.get_logger().info('compiled code loaded, command writer matched: subscribing to the state')
             self._subscribe()
 
+    @property
+    def feedback(self):
+        """The camera feedback (head_source estimate, from the first state on), or None."""
+        return self.core.feedback
+
     def _warm_up(self):
         """Call every compiled function of a command once (on scratch data), so that a
         cold JIT cache costs start-up time instead of the first period."""
@@ -183,18 +178,15 @@ class ControllerNode(NodeBase):
         tr = self._tree(root.side, root.pivot)
         n = tr.tree.n
         q, W = np.zeros(n), np.zeros(3)
-        self._reference_now(tr, q, W, 0, sliding=False)
-        self._reference_now(tr, q, W, 0)
-        ws, WR, Wp = K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3))
-        row, tau, ctl = np.zeros(n), np.zeros(n), np.zeros(4)
-        combined_torque_k(tr.kt, q, W, 0.0, 0.0, ctl[1:4], False, False, self.p, self.iv,
-                          tr.head_body, tr.head_off, tr.ref_off, ws, WR, Wp, row, tau)
+        cores = [ControllerCore(self.params, n=n)]
         if self.head_source == 'estimate':
-            combined_torque_est_k(tr.kt, q, W, np.int64(0), np.zeros(3), 0.0, 0.0, ctl[1:4],
-                                  False, False, self.p, self.iv, tr.head_body, tr.head_off,
-                                  tr.ref_off, ws, WR, Wp, row, tau, np.zeros(3))
-        self._cur = None
-        self.ctl[:] = 0.0
+            cores.append(ControllerCore(self.params, n=n, feedback=ControllerCore.initial_feedback(
+                policy=self.estimate_policy, q=q, W_p_root=W)))
+        for core in cores:
+            core.start(tr.kt, q, W, ref_off=tr.ref_off)
+            core.on_exchange(tr.kt, q, W, t_ns=0, t_exchange_ns=0, ref_off=tr.ref_off)
+            core.torque(tr.kt, q, W, t_ns=0, support_right=False, free_floating=False,
+                        head_body=tr.head_body, head_off=tr.head_off, ref_off=tr.ref_off)
 
     # ---------------------------------------------------------------- parameters
     def _declare_control_params(self, cfg) -> ControlParams:
@@ -263,21 +255,6 @@ class ControllerNode(NodeBase):
         q[1] = support[4]
         return q
 
-    def _reference_now(self, tr: _Tree, q, W, t_ns: int, *, sliding: bool = True) -> np.ndarray:
-        """ClosedLoop._reference_now for a state of tree ``tr`` (ref offset: the current
-        tree's): the sliding reference, or (``sliding=False``) the support foot's own point."""
-        K._joint_transforms(tr.kt, q, self._ws.R, self._ws.ph)
-        C.world_frames(tr.kt, self._ws, self._WR, self._Wp)
-        out = np.zeros(3)
-        ref_off = (self._cur or tr).ref_off
-        if sliding:
-            reference_k(q, W, t_ns * 1e-9, self.ctl[0], self.ctl[1:4].copy(), self.p, self.iv,
-                        ref_off, self._WR, self._Wp, out)
-        else:
-            support_reference_k(q, W, self.iv[I_REF], ref_off, self.p[P_OFF], self._WR, self._Wp,
-                                out)
-        return out
-
     # ---------------------------------------------------------------- callbacks
     def _on_event(self, msg):
         if msg.name == 'run_end':
@@ -295,12 +272,10 @@ class ControllerNode(NodeBase):
         q[tr.perm] = tr.sgn * pos[:nj]
         q[0], q[1] = pos[nj + 3], pos[nj + 4]
         W = np.array(pos[nj:nj + 3])
-        if self.feedback is not None:
-            q[0] = 0.0
-            W = self.feedback.W_est
         t_ref = self._t_state if self._t_state is not None else _stamp(msg)
-        self.ctl[1:4] = self._reference_now(tr, q, W, t_ref)
-        self.ctl[0] = _stamp(msg) * 1e-9
+        # the reference offset is the current tree's (the old support's)
+        self.core.on_exchange(tr.kt, q, W, t_ns=t_ref, t_exchange_ns=_stamp(msg),
+                              ref_off=(self._cur or tr).ref_off)
 
     def _on_support(self, msg):
         self._sup = msg
@@ -344,34 +319,21 @@ class ControllerNode(NodeBase):
         spos = sup.position
         q = self._state_q(tr, js.position, spos)
         W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
+        core = self.core
         if self.head_source == 'estimate':
             self._estimate_state(tr, frame, q, W)
-            q, W = self._qc, self.feedback.W_est
         if not self._initialized:
-            # ClosedLoop.__init__: the first reference is the support's own point (t2 = 0,
-            # no slide)
             self._cur = tr
-            self.ctl[0] = 0.0
-            self.ctl[1:4] = self._reference_now(tr, q, W, t, sliding=False)
+            core.start(tr.kt, q, W, ref_off=tr.ref_off)
             self._initialized = True
         self._cur = tr
-        tau = self._tau
-        if self.head_source == 'estimate':
-            fb = self.feedback
-            self._vc[:] = fb.vc
-            combined_torque_est_k(tr.kt, q, W, np.int64(fb.vmode), self._vc, t * 1e-9, self.ctl[0],
-                                  self.ctl[1:4], side == 'right', self._free_floating, self.p,
-                                  self.iv, tr.head_body, tr.head_off, tr.ref_off, self._ws,
-                                  self._WR, self._Wp, self._row, tau, self._K)
-            fb.record_kinematic_head(t, self._K)
-        else:
-            combined_torque_k(tr.kt, q, W, t * 1e-9, self.ctl[0], self.ctl[1:4], side == 'right',
-                              self._free_floating, self.p, self.iv, tr.head_body, tr.head_off,
-                              tr.ref_off, self._ws, self._WR, self._Wp, self._row, tau)
+        tau = core.torque(tr.kt, q, W, t_ns=t, support_right=side == 'right',
+                          free_floating=self._free_floating, head_body=tr.head_body,
+                          head_off=tr.head_off, ref_off=tr.ref_off)
         if self.head_source == 'vision':
             p = head.pose.pose.position
             measured = (p.x, p.y, p.z)
-            true = point_world(self._WR, self._Wp, int(tr.head_body), tr.head_off, W)
+            true = point_world(core.WR, core.Wp, int(tr.head_body), tr.head_off, W)
             if measured != true:
                 self._vision_correction(tr, q, W, np.subtract(true, measured), tau)
         cmd = tr.sgn * tau[tr.perm]
@@ -379,18 +341,15 @@ class ControllerNode(NodeBase):
         self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
 
     def _estimate_state(self, tr: _Tree, frame: str, q, W):
-        """Camera vision: the controller's coordinates (no slip) in ``self._qc`` and the
-        dead-reckoned support point, moved by the encoders at a change of support point."""
-        self._qc[:] = q
-        self._qc[0] = 0.0
-        if self.feedback is None:
-            # the initial stance is known (the world frame is defined by it)
-            self.feedback = HeadFeedback(policy=self.estimate_policy,
-                                         W_support0=W + np.array([0.0, q[0], 0.0]))
+        """Camera vision: the feedback at the first state, and at a change of support point
+        the dead-reckoned support point moved by the encoders."""
+        core = self.core
+        if core.feedback is None:
+            core.feedback = ControllerCore.initial_feedback(policy=self.estimate_policy, q=q,
+                                                            W_p_root=W)
         elif frame != self._frame:
-            self.feedback.on_support_change(root_change_shift(
-                tree=tr.tree, kt=tr.kt, q=self._qc, old_root=Root(*T.parse_frame(self._frame)),
-                ws=self._ws, WR=self._WR, Wp=self._Wp))
+            core.on_support_change(tree=tr.tree, kt=tr.kt, q=q,
+                                   old_root=Root(*T.parse_frame(self._frame)))
         self._frame = frame
 
     def _vision_correction(self, tr: _Tree, q, W, delta, tau):
@@ -404,7 +363,7 @@ class ControllerNode(NodeBase):
                                 frames=fr)
         kp = np.asarray(self.params.kp, dtype=float)
         if self.params.psi_axes == 'head_fixed':
-            R = self._WR[int(tr.head_body)]
+            R = self.core.WR[int(tr.head_body)]
             dF = R @ (kp * (R.T @ delta))
         else:
             dF = kp * delta

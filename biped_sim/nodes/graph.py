@@ -41,6 +41,7 @@ import numpy as np
 from biped_control.loop import LoopResult
 from biped_control.params import ControlParams, control_params
 from biped_control.summary import summarize
+from biped_sim.frames import quat_axis_angle
 from biped_sim.model import Model, model_from_config
 from biped_sim.model_text import MODEL_KEY, model_yaml
 from biped_sim.ros import RosRuntimeError
@@ -52,7 +53,7 @@ from .controller_node import ControllerNode, control_overrides
 from .plant_node import PlantNode
 from .recorder_node import RecorderNode
 from .vision_node import VisionNode
-from .wire import Wire, quat_axis_angle
+from .wire import Wire
 
 BAG_NAME = 'bag'
 

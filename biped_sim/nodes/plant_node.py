@@ -11,7 +11,7 @@ A thin adapter over :class:`biped_sim.plant.Plant`: no physics here.  Per sampli
    controller's command on ``/effort_controller/commands`` -- **lockstep**: nothing
    advances until it arrives, so a run is deterministic whatever the load; between control
    instants the last command is held (zero-order hold);
-3. appends the closed-loop log row of the period (``biped_control.loop.log_step``, exactly
+3. appends the closed-loop log row of the period (``biped_sim.log.log_step``, exactly
    as the in-process loop does) and advances one period with ``Plant.step(tau=...)``.
 
 Command timeout (wall clock, ``command_timeout_s``): the plant applies ``timeout_policy``
@@ -39,9 +39,10 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from biped_control.loop import L_LEN, log_step
 from biped_sim import contact as C
 from biped_sim import kernel as K
+from biped_sim.frames import point_world, quat_from_matrix
+from biped_sim.log import L_LEN, log_step
 from biped_sim.model import Model, load as load_model
 from biped_sim.plant import Plant
 from biped_sim.ros import ParamError
@@ -50,7 +51,7 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
-from .wire import Wire, quat_from_matrix
+from .wire import Wire
 
 POLICIES = ('zero', 'hold')
 #: exit status of the plant process (and so of ``biped launch``) per end of the run
@@ -86,17 +87,6 @@ class TreeInfo:
         pel = tree.body_names.index(BASE)
         return cls(tree.root, perm, np.asarray(tree.sign, dtype=float)[perm], pel,
                    np.array(tree.com[pel], dtype=float), int(hb), np.array(hoff, dtype=float))
-
-
-def point_world(WR, Wp, b: int, off, W_p_root) -> tuple:
-    """World point of body ``b`` at ``off``: the same float operations, in the same order, as
-    the compiled ``contact.point_world`` plus ``W_p_root`` (so results are bit-identical)."""
-    o0, o1, o2 = float(off[0]), float(off[1]), float(off[2])
-    R = WR[b]
-    p = Wp[b]
-    return (float(p[0] + R[0, 0] * o0 + R[0, 1] * o1 + R[0, 2] * o2) + float(W_p_root[0]),
-            float(p[1] + R[1, 0] * o0 + R[1, 1] * o1 + R[1, 2] * o2) + float(W_p_root[1]),
-            float(p[2] + R[2, 0] * o0 + R[2, 1] * o1 + R[2, 2] * o2) + float(W_p_root[2]))
 
 
 def _positive_int(node, name, default):
@@ -213,7 +203,7 @@ class PlantNode(NodeBase):
         return self.plant.t_ns
 
     def log_rows(self) -> np.ndarray:
-        """The closed-loop log (rows of biped_control.loop.LOG_NAMES) so far."""
+        """The closed-loop log (rows of biped_sim.log.LOG_NAMES) so far."""
         return self.log[: int(self._log_n[0])].copy()
 
     def _info(self, tree) -> TreeInfo:

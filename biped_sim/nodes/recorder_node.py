@@ -40,13 +40,14 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from biped_sim.frames import point_world, quat_axis_angle, quat_from_matrix
 from biped_sim.ros import ParamError, RecorderError
 from biped_sim.ros.recorder import BagRecorder
 from biped_sim.ros.qos import QosProfile
 from biped_sim.ros.runtime import EMBEDDED, NodeBase, run_node
 
 from . import topics as T
-from .wire import SERIALIZERS, Wire, quat_axis_angle, quat_from_matrix
+from .wire import SERIALIZERS, Wire
 
 _STAMP = struct.Struct('<iI').unpack_from
 #: what the recorder asks of every topic on rclpy: nothing may be dropped
@@ -316,7 +317,7 @@ class TfDerivation:
         from biped_sim import kernel as K
         from biped_sim.tree import Root
 
-        from .plant_node import BASE, WORLD, TreeInfo, point_world
+        from .plant_node import BASE, WORLD, TreeInfo
 
         js, sup = self._decode(js_data), self._decode(sup_data)
         side, pivot = T.parse_frame(sup.header.frame_id)

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from biped_sim.frames import matrix_from_quat, quat_from_matrix
 from biped_sim.ros import ParamError
 from biped_sim.ros.runtime import EMBEDDED, RCLPY, NodeBase, run_node
 from biped_vision.errors import VisionConfigError
@@ -29,7 +30,7 @@ from biped_vision.simulated import MODES, SimulatedVision, VisionSettings
 
 from . import topics as T
 from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
-from .wire import Wire, matrix_from_quat, quat_from_matrix
+from .wire import Wire
 
 
 class VisionNode(NodeBase):

@@ -26,7 +26,6 @@ they build the dataclasses positionally (the field order is checked once).
 from __future__ import annotations
 
 import array
-import math
 import struct
 from typing import Callable, Dict, Iterable, Sequence
 
@@ -331,47 +330,6 @@ def _darray(a) -> array.array:
     return out
 
 
-def quat_from_matrix(R) -> tuple:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (
-        (float(R[0][0]), float(R[0][1]), float(R[0][2])),
-        (float(R[1][0]), float(R[1][1]), float(R[1][2])),
-        (float(R[2][0]), float(R[2][1]), float(R[2][2])))
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    elif m00 > m11 and m00 > m22:
-        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
-        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    elif m11 > m22:
-        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
-        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    else:
-        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
-        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0.0:
-        n = -n
-    return (x / n, y / n, z / n, w / n)
-
-
-def matrix_from_quat(q) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w)."""
-    x, y, z, w = (float(v) for v in q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def quat_axis_angle(axis, angle: float) -> tuple:
-    """Quaternion (x, y, z, w) of a rotation by ``angle`` about the unit ``axis``."""
-    h = 0.5 * float(angle)
-    s = math.sin(h)
-    return (float(axis[0]) * s, float(axis[1]) * s, float(axis[2]) * s, math.cos(h))
-
-
 # ------------------------------------------------------------------------------- CDR
 #
 # CDR positions are counted from the end of the 4-byte encapsulation header (_ENC).  What
@@ -597,5 +555,4 @@ def serialize(msg, type_name: str) -> bytes:
     return M.typestore().serialize_cdr(msg, type_name)
 
 
-__all__ = ['Wire', 'SERIALIZERS', 'serialize', 'quat_from_matrix', 'matrix_from_quat',
-           'quat_axis_angle']
+__all__ = ['Wire', 'SERIALIZERS', 'serialize']
