@@ -41,11 +41,11 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'biped = biped_sim.cli:main',
-            'plant = biped_sim.nodes.plant_node:main',
-            'vision = biped_sim.nodes.vision_node:main',
-            'controller = biped_sim.nodes.controller_node:main',
-            'recorder = biped_sim.nodes.recorder_node:main',
+            'biped = vla_biped.cli:main',
+            'plant = vla_biped.nodes.plant_node:main',
+            'vision = vla_biped.nodes.vision_node:main',
+            'controller = vla_biped.nodes.controller_node:main',
+            'recorder = vla_biped.nodes.recorder_node:main',
         ],
     },
 )

@@ -14,7 +14,7 @@ from pathlib import Path
 def _numba_cache_dir() -> str:
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha1()
-    for pkg in ("biped_sim", "biped_control", "biped_vision"):
+    for pkg in ("biped_sim", "biped_control", "biped_vision", "vla_biped"):
         d = root / pkg
         if d.is_dir():
             for f in sorted(d.rglob("*.py")):

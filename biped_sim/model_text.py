@@ -12,7 +12,7 @@ choices, and makes the other ones fail loudly instead of writing a partial model
 
 In a bag the text is the MCAP metadata record ``vla_biped.model`` (key ``model.yaml``),
 written before the first chunk so that a killed recorder's bag keeps it too; see
-:mod:`biped_sim.ros.recorder` and :mod:`biped_sim.analysis.bag_model`.
+:mod:`vla_biped.ros.recorder` and :mod:`vla_biped.analysis.bag_model`.
 """
 
 from __future__ import annotations

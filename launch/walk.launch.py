@@ -7,7 +7,7 @@ Starts the plant, vision and controller nodes (parameters from ``params_file``, 
 package's config/params.yaml), robot_state_publisher with the URDF of
 ``biped_sim.urdf.urdf_string`` (the pelvis-rooted robot of /joint_states), and
 ``ros2 bag record -s mcap --use-sim-time`` of every topic of the table in
-``biped_sim.nodes.topics``.  When the plant ends the run it exits and the launch shuts down
+``vla_biped.nodes.topics``.  When the plant ends the run it exits and the launch shuts down
 (the recorder gets SIGINT and finishes the bag).
 """
 
@@ -23,7 +23,7 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 from biped_sim.model import load as load_model
-from biped_sim.nodes.topics import TOPICS
+from vla_biped.nodes.topics import TOPICS
 from biped_sim.urdf import urdf_string
 
 PACKAGE = 'vla_biped'

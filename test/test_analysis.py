@@ -14,16 +14,16 @@ from biped_sim.log import L_LEN, L_PELVY, L_Q, L_WAISTZ, LOG_NAMES, mode_name
 from biped_control.params import control_params
 from biped_control.summary import SUMMARY_FIELDS
 from biped_control.walk import write_outputs
-from biped_sim.analysis.replay import (LOG_COLS, QLOG_EVERY, BagError, MissingTopicsError, ROOTS, mode_code_of,
+from vla_biped.analysis.replay import (LOG_COLS, QLOG_EVERY, BagError, MissingTopicsError, ROOTS, mode_code_of,
                                        replay)
-from biped_sim.analysis.report import WALL_FIELDS, cycle_stability, summary_of
-from biped_sim.cli import main
+from vla_biped.analysis.report import WALL_FIELDS, cycle_stability, summary_of
+from vla_biped.cli import main
 from biped_sim.kinematics import forward_kinematics
-from biped_sim.nodes import topics as T
-from biped_sim.nodes.graph import run_graph
-from biped_sim.ros.messages import typestore
-from biped_sim.ros.qos import to_rosbags
-from biped_sim.ros.recorder import BagRecorder, read_bag
+from vla_biped.nodes import topics as T
+from vla_biped.nodes.graph import run_graph
+from vla_biped.ros.messages import typestore
+from vla_biped.ros.qos import to_rosbags
+from vla_biped.ros.recorder import BagRecorder, read_bag
 from support.synthetic_bag import synthesize_bag
 
 DURATION_NS = 400_000_000        # 0.4 s: a support exchange, tiptoe, slips (as test_graph)
@@ -310,7 +310,7 @@ def test_analyze_plots_and_compare(model, walk, tmp_path, capsys):
 def test_footsteps_of_one_instant_keep_their_order(model, messages, tmp_path):
     """Two support exchanges at the same instant (a ping-pong): the footsteps keep the order
     the plant published them in (step lengths are successive differences)."""
-    from biped_sim.nodes.wire import Wire
+    from vla_biped.nodes.wire import Wire
 
     w = Wire()
     extra = [(0.135, -0.19), (-0.135, 1e-14)]

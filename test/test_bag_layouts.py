@@ -21,14 +21,14 @@ from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_strea
 from mcap.writer import CompressionType, IndexType, Writer
 
 from biped_control.params import control_params
-from biped_sim.analysis.bagfiles import McapScan, _record_of, chunk_message_offsets
-from biped_sim.analysis.cdr import decode_joint_states, decode_pose_stamped, deserialize
-from biped_sim.analysis.replay import MissingTopicsError, replay
-from biped_sim.analysis.report import summary_of
-from biped_sim.cli import main
-from biped_sim.nodes.graph import run_graph
-from biped_sim.nodes.wire import SERIALIZERS, Wire
-from biped_sim.ros.messages import typestore
+from vla_biped.analysis.bagfiles import McapScan, _record_of, chunk_message_offsets
+from vla_biped.analysis.cdr import decode_joint_states, decode_pose_stamped, deserialize
+from vla_biped.analysis.replay import MissingTopicsError, replay
+from vla_biped.analysis.report import summary_of
+from vla_biped.cli import main
+from vla_biped.nodes.graph import run_graph
+from vla_biped.nodes.wire import SERIALIZERS, Wire
+from vla_biped.ros.messages import typestore
 
 DATA = Path(__file__).parent / 'data'
 DURATION_NS = 200_000_000        # 0.2 s: 1000 periods, every topic
@@ -152,7 +152,7 @@ def test_messages_shuffled_within_a_window_give_the_same_result(model, walk, tmp
     """Also with the states paired in small blocks (64: many pairings during the read, where
     the reorder window of the pairing horizon matters; the default pairs this short bag at
     its end)."""
-    import biped_sim.analysis.replay as R
+    import vla_biped.analysis.replay as R
     monkeypatch.setattr(R, 'EMIT_BLOCK', emit_block)
     f = _write(tmp_path / 'shuffled.mcap', _shuffle_within(walk['msgs'], 40), chunk_size=8 << 10)
     rep = replay(f, model)

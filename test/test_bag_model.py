@@ -6,8 +6,8 @@ from types import MappingProxyType
 
 import pytest
 
-from biped_sim.analysis.bag_model import bag_model_text, model_for_bag
-from biped_sim.analysis.replay import replay
+from vla_biped.analysis.bag_model import bag_model_text, model_for_bag
+from vla_biped.analysis.replay import replay
 from support.synthetic_bag import synthesize_bag
 from biped_sim.config import DEFAULT_MODEL_PATH, load_model, with_choices
 from biped_sim.model import load, model_from_config
@@ -24,7 +24,7 @@ def other_model(first_guess_model):
 
 
 def _cli(capsys, *argv):
-    from biped_sim.cli import main
+    from vla_biped.cli import main
     code = main(list(argv))
     out, err = capsys.readouterr()
     return code, out, err
@@ -105,7 +105,7 @@ def test_a_bag_without_a_model_falls_back_to_the_installed_one_and_says_so(model
 def test_a_graph_run_bag_carries_its_model(first_guess_model, tmp_path, capsys):
     """The node graph's recorder: the run's (non-default) model in the bag, used by analyze."""
     from biped_control.params import control_params
-    from biped_sim.nodes.graph import run_graph
+    from vla_biped.nodes.graph import run_graph
 
     m = first_guess_model
     _summary, res = run_graph(m, control_params(m.config, case=5), 60_000_000, tmp_path, case=5)

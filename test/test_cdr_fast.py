@@ -1,10 +1,10 @@
 """The recorder's fast paths against the libraries they stand in for, byte for byte:
 
-* the hand-written CDR of :data:`biped_sim.nodes.wire.SERIALIZERS` against the rosbags
+* the hand-written CDR of :data:`vla_biped.nodes.wire.SERIALIZERS` against the rosbags
   typestore's ``serialize_cdr``, on many random messages (built by :class:`Wire` and by
   ``messages.make``): empty and odd-length arrays, strings of every length mod 4 (and
   multi-byte UTF-8), every alignment, repeated layouts;
-* :class:`biped_sim.ros.mcap_fast.McapWriter` against ``mcap.writer.Writer`` on random call
+* :class:`vla_biped.ros.mcap_fast.McapWriter` against ``mcap.writer.Writer`` on random call
   sequences (schemas, channels, messages, flushes, metadata; every compression; chunk sizes
   from 1 byte to 1 MiB).
 """
@@ -17,9 +17,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from biped_sim.nodes.wire import SERIALIZERS, Wire
-from biped_sim.ros import messages as M
-from biped_sim.ros.mcap_fast import McapWriter
+from vla_biped.nodes.wire import SERIALIZERS, Wire
+from vla_biped.ros import messages as M
+from vla_biped.ros.mcap_fast import McapWriter
 
 ALPHABET = 'abcXYZ_/0é✓'
 

@@ -12,7 +12,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from biped_sim.cli import main
+from vla_biped.cli import main
 
 
 def _run(capsys, *argv):
@@ -110,7 +110,7 @@ def test_run_is_the_case_4_walk_with_its_report(tmp_path):
     """``biped run`` with a short --duration (the default is the 30 s main job), as its own
     process (its progress printer holds the stderr of its import)."""
     out = tmp_path / "main"
-    r = subprocess.run([sys.executable, "-m", "biped_sim", "run", "--duration", "0.05", "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "vla_biped", "run", "--duration", "0.05", "--out", str(out)],
                        capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     stdout = r.stdout

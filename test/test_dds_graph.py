@@ -24,16 +24,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biped_sim.ros.runtime import rclpy_importable
+from vla_biped.ros.runtime import rclpy_importable
 
 pytestmark = pytest.mark.skipif(not rclpy_importable(), reason='rclpy is not installed')
 
 from biped_control.loop import ClosedLoop  # noqa: E402
 from biped_control.params import control_params  # noqa: E402
 from biped_control.walk import WalkSpec  # noqa: E402
-from biped_sim.nodes import topics as T  # noqa: E402
-from biped_sim.nodes.graph import default_params_file, walk_graph  # noqa: E402
-from biped_sim.nodes.launcher import Launch  # noqa: E402
+from vla_biped.nodes import topics as T  # noqa: E402
+from vla_biped.nodes.graph import default_params_file, walk_graph  # noqa: E402
+from vla_biped.nodes.launcher import Launch  # noqa: E402
 from biped_sim.tree import Root  # noqa: E402
 
 DURATION_S = 0.2
@@ -190,8 +190,8 @@ def test_bag_read_by_mcap(dds):
 
 
 def test_biped_analyze_gives_the_in_process_summary(model, dds, tmp_path):
-    from biped_sim.analysis.replay import replay
-    from biped_sim.analysis.report import summary_of
+    from vla_biped.analysis.replay import replay
+    from vla_biped.analysis.report import summary_of
 
     got = summary_of(replay(dds['bag'], model))
     want = dds['ref_summary']
@@ -238,7 +238,7 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
     try:
         assert started.wait(120), 'the plant did not start'
         env = dds_env()
-        biped = [sys.executable, '-m', 'biped_sim']
+        biped = [sys.executable, '-m', 'vla_biped']
         # (discovery windows of 8 s: on 2 cores shared by four node processes and four inspectors a
         # participant's announcement can take longer than 3 s, and /plant was once missed)
         cmds = {'hz': ['topic', 'hz', '/joint_states', '-n', '2', '-w', '1'],
@@ -255,7 +255,7 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
                     and 'Publisher count: 1' in got['info'][0] and got['hz'][2] == 0):
                 break
     finally:
-        plants = _children_of(os.getpid(), 'biped_sim.nodes.plant_node')
+        plants = _children_of(os.getpid(), 'vla_biped.nodes.plant_node')
         for p in plants:
             os.kill(p, signal.SIGINT)
         th.join(120)
@@ -280,8 +280,8 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
     assert real['/clock'][-1][0] == t_end > 0
     # the final energy came with the run_end
     assert real['/energy'][-1][0] == t_end
-    from biped_sim.analysis.replay import replay
-    from biped_sim.analysis.report import summary_of
+    from vla_biped.analysis.replay import replay
+    from vla_biped.analysis.report import summary_of
 
     s = summary_of(replay(tmp_path / 'bag', model))
     assert s['simulated_time_s'] == pytest.approx(t_end * 1e-9, abs=1e-12)

@@ -18,11 +18,12 @@ from biped_control.loop import ClosedLoop
 from biped_control.params import control_params
 from biped_control.summary import summarize
 from biped_sim.kinematics import forward_kinematics, point_position
-from biped_sim.nodes import topics as T
-from biped_sim.nodes.controller_node import ControllerNode
-from biped_sim.nodes.graph import parse_urdf_joints, run_graph
+from vla_biped.nodes import topics as T
+from vla_biped.nodes.controller_node import ControllerNode
+from vla_biped.nodes.graph import run_graph
+from vla_biped.nodes.recorder_node import parse_urdf_joints
 from biped_sim.frames import matrix_from_quat
-from biped_sim.ros.recorder import bag_metadata, read_bag, read_truncated_mcap
+from vla_biped.ros.recorder import bag_metadata, read_bag, read_truncated_mcap
 from biped_sim.tree import Root
 from biped_sim.urdf import urdf_string
 
@@ -168,7 +169,7 @@ def test_rosbags_and_mcap_readers_agree(run):
     assert sorted(a) == sorted(b) and len(a) == len(run['msgs'])
     assert set(schemas.values()) == {'ros2msg'}
     # and the decoded messages are the same objects' contents
-    from biped_sim.ros.messages import typestore
+    from vla_biped.ros.messages import typestore
     ts = typestore()
     js = [x for x in b if x[0] == '/joint_states'][5]
     dec = ts.deserialize_cdr(js[2], 'sensor_msgs/msg/JointState')
@@ -325,8 +326,8 @@ SCRIPT = textwrap.dedent('''
     from biped_sim.model import load
     from biped_control.params import control_params
     from biped_control.walk import write_outputs
-    from biped_sim.nodes.graph import run_graph
-    from biped_sim.nodes.plant_node import PlantNode
+    from vla_biped.nodes.graph import run_graph
+    from vla_biped.nodes.plant_node import PlantNode
 
     hold = sys.argv[2] == 'hold'
 

@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 import yaml
 
-from biped_sim.nodes import topics as T
-from biped_sim.nodes.controller_node import ControllerNode, control_overrides
-from biped_sim.nodes.graph import RobotStatePublisher, default_params_file, run_graph
-from biped_sim.nodes.plant_node import PlantNode
-from biped_sim.nodes.recorder_node import RecorderNode
-from biped_sim.nodes.vision_node import VisionNode
+from vla_biped.nodes import topics as T
+from vla_biped.nodes.controller_node import ControllerNode, control_overrides
+from vla_biped.nodes.graph import RobotStatePublisher, default_params_file, run_graph
+from vla_biped.nodes.plant_node import PlantNode
+from vla_biped.nodes.recorder_node import RecorderNode
+from vla_biped.nodes.vision_node import VisionNode
 from biped_sim.frames import matrix_from_quat, quat_axis_angle, quat_from_matrix
-from biped_sim.nodes.wire import SERIALIZERS, Wire
-from biped_sim.ros import ParamError
-from biped_sim.ros.messages import is_known, typestore
-from biped_sim.ros.runtime import EmbeddedContext
+from vla_biped.nodes.wire import SERIALIZERS, Wire
+from vla_biped.ros import ParamError
+from vla_biped.ros.messages import is_known, typestore
+from vla_biped.ros.runtime import EmbeddedContext
 from biped_control.params import control_params
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,7 +48,7 @@ def test_topic_table_is_consistent(model):
 
 def test_docs_topics_md_is_generated_from_the_table():
     text = (ROOT / 'docs' / 'topics.md').read_text()
-    assert text == T.markdown(), 'regenerate: python -m biped_sim.nodes.topics > docs/topics.md'
+    assert text == T.markdown(), 'regenerate: python -m vla_biped.nodes.topics > docs/topics.md'
     for t in T.TOPICS:
         assert f'`{t.name}`' in text and f'`{t.type}`' in text
 
@@ -95,7 +95,7 @@ def test_fast_cdr_is_byte_identical_to_the_typestore():
 
 
 def test_wire_builds_what_make_builds():
-    from biped_sim.ros.messages import make, time_msg
+    from vla_biped.ros.messages import make, time_msg
 
     w = Wire()
     a = w.joint_state(1_500_000_000, 'x', ['a', 'b'], [1.0, 2.0], [3.0, 4.0], [5.0, 6.0])
@@ -223,17 +223,17 @@ def test_entry_points(monkeypatch, tmp_path):
     node that cannot start says why and exits 1."""
     import os
 
-    from biped_sim.ros.runtime import rclpy_importable
+    from vla_biped.ros.runtime import rclpy_importable
 
     text = (ROOT / 'setup.py').read_text()
     for name in ('plant', 'vision', 'controller', 'recorder'):
-        assert f"'{name} = biped_sim.nodes.{name}_node:main'" in text
+        assert f"'{name} = vla_biped.nodes.{name}_node:main'" in text
     if not rclpy_importable():
         pytest.skip('rclpy is not installed')
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     monkeypatch.setenv('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
     monkeypatch.chdir(tmp_path)
-    from biped_sim.nodes import controller_node, plant_node, recorder_node, vision_node
+    from vla_biped.nodes import controller_node, plant_node, recorder_node, vision_node
 
     base = ['x', '--ros-args', '--params-file', str(PARAMS)]
     assert plant_node.main(base + ['-p', 'plant:timeout_policy:=maybe']) == 1

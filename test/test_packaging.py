@@ -120,12 +120,12 @@ def test_wheel_contains_share_files_and_entry_point(tmp_path):
     for yaml_file in sorted((REPO / 'config').glob('*.yaml')):
         assert f'{data}/{PKG}/config/{yaml_file.name}' in names
     assert f'{data}/{PKG}/config/model.yaml' in names
-    for pkg_dir in ('biped_sim', 'biped_control', 'biped_vision'):
+    for pkg_dir in ('biped_sim', 'biped_control', 'biped_vision', 'vla_biped'):
         assert f'{pkg_dir}/__init__.py' in names
     assert not any(n.startswith('test/') for n in names)
     entry_points = zipfile.ZipFile(wheels[0]).read(
         f'{PKG}-0.1.0.dist-info/entry_points.txt').decode()
-    assert 'biped = biped_sim.cli:main' in entry_points
+    assert 'biped = vla_biped.cli:main' in entry_points
 
 
 # --------------------------------------------------------------------------- colcon
@@ -168,6 +168,7 @@ def test_colcon_build_installs_ament_python_package(tmp_path):
     site = sorted(prefix.glob('lib/python3*/site-packages'))
     assert site, 'no site-packages under the install prefix'
     assert (site[0] / 'biped_sim' / '__init__.py').is_file()
+    assert (site[0] / 'vla_biped' / '__init__.py').is_file()
     probe = ('import importlib.metadata as m, sys;'
              "eps = [e for e in m.entry_points(group='console_scripts') if e.name == 'biped'];"
              'print(eps[0].value, eps[0].dist.name);'
@@ -175,10 +176,10 @@ def test_colcon_build_installs_ament_python_package(tmp_path):
     env['PYTHONPATH'] = str(site[0])
     out = subprocess.run([sys.executable, '-c', probe], cwd=tmp_path, env=env,
                          capture_output=True, text=True, check=True).stdout.split('\n')
-    assert out[0] == f'biped_sim.cli:main {PKG}', out
+    assert out[0] == f'vla_biped.cli:main {PKG}', out
     assert Path(out[1]).resolve().is_relative_to(site[0].resolve()), out
 
-    if (REPO / 'biped_sim' / 'cli.py').is_file():
+    if (REPO / 'vla_biped' / 'cli.py').is_file():
         # ros2-run style: the script under lib/vla_biped starts and parses arguments.
         run = subprocess.run([str(script), '--help'], cwd=tmp_path, env=env,
                              capture_output=True, text=True, timeout=60)

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from biped_sim.ros import ParamError, RosRuntimeError
-from biped_sim.ros import params as P
-from biped_sim.ros.runtime import EmbeddedContext, NodeBase
+from vla_biped.ros import ParamError, RosRuntimeError
+from vla_biped.ros import params as P
+from vla_biped.ros.runtime import EmbeddedContext, NodeBase
 
 
 def values(overrides, fqn):

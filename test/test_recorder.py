@@ -12,17 +12,17 @@ import yaml
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 
-from biped_sim.ros import RecorderError
-from biped_sim.ros import messages as M
-from biped_sim.ros.qos import QosProfile
-from biped_sim.ros.recorder import (
+from vla_biped.ros import RecorderError
+from vla_biped.ros import messages as M
+from vla_biped.ros.qos import QosProfile
+from vla_biped.ros.recorder import (
     BagRecorder,
     bag_metadata,
     read_bag,
     read_truncated_mcap,
     recover_bag,
 )
-from biped_sim.ros.runtime import EmbeddedContext, NodeBase
+from vla_biped.ros.runtime import EmbeddedContext, NodeBase
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -267,8 +267,8 @@ CHILD = textwrap.dedent("""
     import signal, sys, time
     import numpy as np
     sys.path.insert(0, {root!r})
-    from biped_sim.ros import messages as M
-    from biped_sim.ros.recorder import BagRecorder
+    from vla_biped.ros import messages as M
+    from vla_biped.ros.recorder import BagRecorder
     bag, n, chunk, interval, handlers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), \\
         int(sys.argv[4]), sys.argv[5] == '1'
     rec = BagRecorder(bag, {{'/joint_states': ('sensor_msgs/msg/JointState', 10)}},
@@ -398,7 +398,7 @@ def test_fast_tap_and_raw_writes_record_typestore_bytes(tmp_path):
     """The recorder node's path (make_tap with the fast serializers) and writes of raw CDR
     (bytes, bytearray, memoryview) store exactly the typestore's bytes; counts, times and
     the flush interval as with ``write``."""
-    from biped_sim.nodes.wire import SERIALIZERS, Wire
+    from vla_biped.nodes.wire import SERIALIZERS, Wire
 
     ctx = EmbeddedContext()
     node = NodeBase('sim', context=ctx)

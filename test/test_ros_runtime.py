@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biped_sim.ros import MessageError, ParamError, RosRuntimeError, TopicError
-from biped_sim.ros import messages as M
-from biped_sim.ros import runtime as R
-from biped_sim.ros.qos import QosProfile
-from biped_sim.ros.runtime import EmbeddedContext, NodeBase, TimeNs, run_node
+from vla_biped.ros import MessageError, ParamError, RosRuntimeError, TopicError
+from vla_biped.ros import messages as M
+from vla_biped.ros import runtime as R
+from vla_biped.ros.qos import QosProfile
+from vla_biped.ros.runtime import EmbeddedContext, NodeBase, TimeNs, run_node
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -64,9 +64,9 @@ def test_embedded_runtime_never_imports_rclpy(tmp_path):
     (fake / '__init__.py').write_text("raise RuntimeError('rclpy was imported')\n")
     script = textwrap.dedent("""
         import sys
-        from biped_sim.ros import runtime, recorder, params, qos, messages
-        from biped_sim.ros.runtime import EmbeddedContext, NodeBase
-        from biped_sim.nodes import graph
+        from vla_biped.ros import runtime, recorder, params, qos, messages
+        from vla_biped.ros.runtime import EmbeddedContext, NodeBase
+        from vla_biped.nodes import graph
         assert runtime.rclpy_importable()            # the fake one is findable
         ctx = EmbeddedContext()
         n2 = NodeBase('m', context=ctx)
@@ -479,7 +479,7 @@ def test_run_node_reports_a_bad_parameter(monkeypatch, capsys):
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     monkeypatch.setenv('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
-    from biped_sim.nodes.plant_node import PlantNode
+    from vla_biped.nodes.plant_node import PlantNode
 
     assert run_node(PlantNode, ['plant', '--ros-args', '-p', 'duration_s:=-1.0']) == 1
     err = capsys.readouterr().err

@@ -4,7 +4,7 @@ step map of a symmetric one, and the transient criterion relative to the cycle's
 import numpy as np
 import pytest
 
-from biped_sim.analysis.floquet import analyse_cycle, settled_from, transient_length
+from vla_biped.analysis.floquet import analyse_cycle, settled_from, transient_length
 
 NAMES = ('waist', 'waist_dot', 'stance_hip', 'swing_hip', 'stance_hip_dot', 'swing_hip_dot')
 SCALE = np.array([0.3, 0.4, 0.2, 0.2, 1.0, 1.0])
@@ -141,7 +141,7 @@ def test_mirror_map_is_the_models_reflection(model, rng, axis):
     from biped_sim.kinematics import forward_kinematics
     from biped_sim.model import model_from_config
     from biped_sim.tree import Root
-    from biped_sim.analysis.report import mirror_map, mirror_state, section_mirror
+    from vla_biped.analysis.report import mirror_map, mirror_state, section_mirror
 
     m = model_from_config(with_choices(model.config, q8_axis=axis))
     perm, sign = mirror_map(m)
@@ -165,7 +165,7 @@ def _fake_replay(X, sides, *, dt_ns=200_000, step_ns=600_000_000):
     from types import SimpleNamespace
 
     from biped_sim.log import L_LEN, L_Q, L_Q8, L_QD8, L_T
-    from biped_sim.analysis.replay import LOG_COLS, QLOG_EVERY, ExchangeState
+    from vla_biped.analysis.replay import LOG_COLS, QLOG_EVERY, ExchangeState
     from biped_sim.tree import Root
 
     ex = []
@@ -191,7 +191,7 @@ def _fake_replay(X, sides, *, dt_ns=200_000, step_ns=600_000_000):
 
 def test_cycle_stability_reports_a_symmetric_gait_as_period_one(model, rng):
     """Through the report: the model's mirror, the cycle size from the recorded motion."""
-    from biped_sim.analysis.report import cycle_stability
+    from vla_biped.analysis.report import cycle_stability
 
     D = np.diag(MIRROR)
     J = _contraction(rng, 0.8)

@@ -14,8 +14,8 @@ from biped_control.errors import ControlError
 from biped_control.head_feedback import HeadFeedback
 from biped_control.loop import ClosedLoop
 from biped_control.params import control_params
-from biped_sim.nodes.graph import run_graph
-from biped_sim.ros.recorder import read_bag
+from vla_biped.nodes.graph import run_graph
+from vla_biped.ros.recorder import read_bag
 from biped_vision.errors import VisionConfigError
 from biped_vision.simulated import SimulatedVision, VisionSettings
 
@@ -169,8 +169,8 @@ def test_camera_graph_equals_in_process_loop(model, tmp_path, policy, target):
     lost = [m for m in status if m.name == "frame_lost"]
     assert len(lost) == summary["vision"]["lost_frames"]
     # bag replay: the vision settings and frame counts come back from the bag alone
-    from biped_sim.analysis.replay import replay
-    from biped_sim.analysis.report import vision_of
+    from vla_biped.analysis.replay import replay
+    from vla_biped.analysis.report import vision_of
 
     got = vision_of(replay(g.bag, model))
     want = summary["vision"]
@@ -198,7 +198,7 @@ def test_zero_noise_camera_estimates_are_exact_in_a_walk(model):
 
 def _cli(*args, cwd):
     # a hung run fails the test (TimeoutExpired) instead of holding the suite
-    return subprocess.run([sys.executable, "-m", "biped_sim", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "vla_biped", *args], capture_output=True, text=True, cwd=cwd,
                           timeout=600)   # a cold numba cache compiles for minutes on a loaded machine
 
 

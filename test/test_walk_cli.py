@@ -11,7 +11,7 @@ from biped_control.loop import ClosedLoop
 from biped_control.params import control_params
 from biped_control.summary import SUMMARY_FIELDS, gait_timeline
 from biped_control.walk import WalkSpec, run_walk
-from biped_sim.cli import main
+from vla_biped.cli import main
 
 WALL = ("wall_time_s", "real_time_factor")
 
@@ -69,7 +69,7 @@ def test_bad_arguments_exit_2_before_work(argv, msg, capsys):
 def test_bad_config_file_is_one_line_error(tmp_path):
     bad = tmp_path / "m.yaml"
     bad.write_text("paper: {}\n")
-    r = subprocess.run([sys.executable, "-m", "biped_sim", "--config", str(bad), "walk", "--duration", "0.1",
+    r = subprocess.run([sys.executable, "-m", "vla_biped", "--config", str(bad), "walk", "--duration", "0.1",
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=600)
     assert r.returncode == 2
     assert r.stderr.startswith("biped: error: ") and "Traceback" not in r.stderr

@@ -2,7 +2,7 @@
 map) for the analysis tests and the ``analysis`` benchmark figure.
 
 Not part of the package: ``biped bench`` loads this file from the source tree (see
-``biped_sim.analysis.cli``)."""
+``vla_biped.analysis.cli``)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from typing import Optional
 
 import numpy as np
 
-from biped_sim.analysis.pelvis import TreeMaps
-from biped_sim.nodes import topics as T
+from vla_biped.analysis.pelvis import TreeMaps
+from vla_biped.nodes import topics as T
 
 def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, multipliers=None,
                    e0=None, writer: str = 'stack', model=None, chunk_size: int = 1 << 20,
@@ -29,7 +29,7 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
     with its own MCAP storage, as a third-party recorder).  Returns what was written
     (multipliers, steps, periods, messages).
     """
-    from biped_sim.nodes.wire import SERIALIZERS, Wire
+    from vla_biped.nodes.wire import SERIALIZERS, Wire
 
     if model is None:
         from biped_sim.model import load
@@ -73,7 +73,7 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
     ser = {t: SERIALIZERS.get(T.topic(t).type) for t in T.TOPIC_BY_NAME}
     msgs = 0
     if writer == 'stack':
-        from biped_sim.ros.recorder import BagRecorder
+        from vla_biped.ros.recorder import BagRecorder
         rec = BagRecorder(path, T.recorded(), chunk_size=chunk_size, compression=compression,
                           custom_data=custom_data)
 
@@ -85,8 +85,8 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
             rec.close()
     elif writer == 'rosbags':
         from rosbags.rosbag2 import StoragePlugin, Writer
-        from biped_sim.ros.messages import typestore
-        from biped_sim.ros.qos import to_rosbags
+        from vla_biped.ros.messages import typestore
+        from vla_biped.ros.qos import to_rosbags
 
         ts = typestore()
         wr = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)

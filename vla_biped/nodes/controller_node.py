@@ -1,0 +1,388 @@
+"""The ``controller`` node: Visual Lifting + feedforward (``ros2 run vla_biped controller``).
+
+A thin adapter over the controller core of the in-process loop
+(:class:`biped_control.core.ControllerCore`: Eq. 24's torque, psi's reference slide, the
+camera feedback), called with exactly the inputs ``biped_control.loop.ClosedLoop`` gives it,
+rebuilt from the topics:
+
+* q (tree order, 18): the 16 anatomical angles of ``/joint_states`` (tree angle = sign *
+  anatomical angle -- exact in float64) and y1, q1 from ``/support/joint_states``, whose
+  frame_id (``left_toe`` ...) names the support-rooted tree and whose virtual joints give
+  ``W_p_root`` (exact copies of the plant's floats);
+* free floating (the free foot has no contact): from ``/gait/mode`` (free part ``air``);
+* psi's reference slide (t2, W_start): restarted at every support exchange from the
+  pre-exchange state of ``/gait/exchange_state`` (``ControllerCore.on_exchange`` with the
+  tree of that state, at the time of the period in progress); at the first state: the
+  reference of the initial state (``ControllerCore.start``);
+* the head point: from the vision node's ``/head_pose``.  ``head_source: vision`` (ideal
+  vision): the measurement of the same stamp is awaited; the compiled function computes the
+  true head point from the state; with ideal vision the measurement is bit-identical to it
+  and the torque is used as is; a different measurement adds the exact Visual Lifting term
+  of the difference, J_h^T K_p (head_state - head_measured) (world-parallel axes; for
+  head-fixed axes rotated by the head orientation of the state model).
+  ``head_source: estimate`` (camera vision): the newest estimate received is used, with the
+  dead-reckoned support point and without the slip, as
+  :class:`biped_control.head_feedback.HeadFeedback` describes (``estimate_policy`` hold |
+  predict), through the same ``ControllerCore`` as the in-process loop
+  (``ClosedLoop(vision=...)``).
+
+It answers every state set {``/joint_states``, ``/support/joint_states``, ``/head_pose``}
+of one stamp that falls on a control instant with one ``/effort_controller/commands``
+message (16 efforts in ``/joint_states`` order), and stays silent after the plant's
+``run_end``.  Parameters: every field of :class:`biped_control.params.ControlParams`
+(defaults: the paper case ``case`` of the model config), ``control_period`` (shared with the
+plant) and ``head_source`` (``vision``, or ``state`` to ignore the measurement).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Dict, Optional
+
+import numpy as np
+
+from biped_control.compiled import REF_KINDS, tree_points
+from biped_control.core import ControllerCore
+from biped_control.errors import ControlError
+from biped_control.params import ControlParams, control_params
+from biped_sim import kernel as K
+from biped_sim.frames import point_world
+from biped_sim.model import Model
+from vla_biped.ros import ParamError
+from vla_biped.ros.runtime import RCLPY, NodeBase, run_node
+from biped_sim.tree import Root
+
+from . import topics as T
+from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
+from .plant_node import control_steps, model_for
+from .wire import Wire
+
+SIGNS = ('t2', 't3', 't5', 't6', 't7', 'w8')
+HEAD_SOURCES = ('vision', 'estimate', 'state')
+ESTIMATE_POLICIES = ('hold', 'predict')
+_CMD_DIMS = [('joints', len(T.JOINT_NAMES), len(T.JOINT_NAMES))]
+
+
+def control_overrides(params: ControlParams) -> Dict[str, object]:
+    """ROS parameter values of the controller node that make it run ``params`` exactly."""
+    out: Dict[str, object] = {
+        'case': 0, 'kpz': float(params.kp[2]), 'd': float(params.d),
+        'kp_x': float(params.kp[0]), 'kp_y': float(params.kp[1]),
+        'psi_desired': [float(v) for v in params.psi_desired],
+        'psi_point': params.psi_point, 'psi_reference': params.psi_reference,
+        'psi_offset': float(params.psi_offset), 'psi_axes': params.psi_axes,
+        'slide_time': float(params.slide_time),
+    }
+    for k, v in params.ff.items():
+        out[f'feedforward.{k}'] = float(v)
+    for s in SIGNS:
+        out[f'sign_{s}'] = int(getattr(params, f'sign_{s}'))
+    return out
+
+
+@dataclass
+class _Tree:
+    root: Root
+    kt: object
+    perm: np.ndarray
+    sgn: np.ndarray
+    tree: object
+    head_body: np.int64
+    head_off: np.ndarray
+    ref_off: np.ndarray
+
+
+class ControllerNode(NodeBase):
+    """The controller node (see the module doc).  ``model``: use this model instead of
+    loading the ``config`` parameter (embedded graph)."""
+
+    def __init__(self, *, model: Optional[Model] = None, node_name: str = 'controller',
+                 **kwargs):
+        super().__init__(node_name, **kwargs)
+        par = self.declare_parameter
+        config = par('config', '').value
+        self.model = model if model is not None else model_for(config)
+        cfg = self.model.config
+        self.dt_ns = int(cfg.sampling_time_ns)
+        self.params = self._declare_control_params(cfg)
+        m = control_steps(self, par('control_period', self.dt_ns / 1e9).value, self.dt_ns)
+        self.control_period_ns = m * self.dt_ns
+        self.head_source = par('head_source', 'vision').value
+        if self.head_source not in HEAD_SOURCES:
+            raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'head_source' must be "
+                             f'one of {HEAD_SOURCES}, got {self.head_source!r}', name='head_source')
+        self.estimate_policy = par('estimate_policy', 'hold').value
+        if self.estimate_policy not in ESTIMATE_POLICIES:
+            raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'estimate_policy' must "
+                             f'be one of {ESTIMATE_POLICIES}, got {self.estimate_policy!r}',
+                             name='estimate_policy')
+        self._frame: Optional[str] = None
+        n = self.model.tree().n
+        # the feedback (head_source estimate) is made at the first state
+        self.core = ControllerCore(self.params, n=n)
+        self._q = np.zeros(n)
+        self._trees: Dict[Root, _Tree] = {}
+        self._by_frame: Dict[str, _Tree] = {}
+        self._cur: Optional[_Tree] = None
+        self._initialized = False
+        self._js = self._sup = self._head = None
+        self._t_state: Optional[int] = None  # stamp of the latest /joint_states
+        self._last_cmd_t: Optional[int] = None
+        self._free_floating = False
+        self.finished = False
+        self.commands = 0
+        self.vision_corrections = 0
+        self.wait_for = wait_for_parameter(self)
+        self._gate_timeout = self.declare_parameter('startup_timeout_s', 30.0).value
+        self.wire = Wire(self.runtime)
+        cmd = T.topic(T.COMMAND_TOPIC)
+        self._pub = self.create_publisher(cmd.type, cmd.name, T.writer_qos(cmd))
+        self.subscribed = False
+        if self.runtime == RCLPY:
+            # the start handshake (vla_biped.nodes.handshake): compiled code loaded and the
+            # command writer matched before the plant can see this node subscribed
+            self._warm_up()
+            self._gate_t0 = time.monotonic()
+            self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
+        else:
+            self._subscribe()
+
+    def _subscribe(self):
+        subs = {'/gait/events': self._on_event, '/gait/mode': self._on_mode,
+                '/gait/exchange_state': self._on_exchange_state,
+                '/support/joint_states': self._on_support, '/head_pose': self._on_head,
+                '/joint_states': self._on_joint_states}
+        for t in T.subscribed_by('controller'):
+            self.create_subscription(t.type, t.name, subs[t.name], t.qos)
+        self.subscribed = True
+
+    def _on_gate(self):
+        if writers_ready(self, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for, self._gate_t0,
+                         self._gate_timeout):
+            self._gate.cancel()
+            self.ros_node.destroy_timer(self._gate)
+            self.get_logger().info('compiled code loaded, command writer matched: subscribing to the state')
+            self._subscribe()
+
+    @property
+    def feedback(self):
+        """The camera feedback (head_source estimate, from the first state on), or None."""
+        return self.core.feedback
+
+    def _warm_up(self):
+        """Call every compiled function of a command once (on scratch data), so that a
+        cold JIT cache costs start-up time instead of the first period."""
+        root = self.model.tree().root
+        tr = self._tree(root.side, root.pivot)
+        n = tr.tree.n
+        q, W = np.zeros(n), np.zeros(3)
+        cores = [ControllerCore(self.params, n=n)]
+        if self.head_source == 'estimate':
+            cores.append(ControllerCore(self.params, n=n, feedback=ControllerCore.initial_feedback(
+                policy=self.estimate_policy, q=q, W_p_root=W)))
+        for core in cores:
+            core.start(tr.kt, q, W, ref_off=tr.ref_off)
+            core.on_exchange(tr.kt, q, W, t_ns=0, t_exchange_ns=0, ref_off=tr.ref_off)
+            core.torque(tr.kt, q, W, t_ns=0, support_right=False, free_floating=False,
+                        head_body=tr.head_body, head_off=tr.head_off, ref_off=tr.ref_off)
+
+    # ---------------------------------------------------------------- parameters
+    def _declare_control_params(self, cfg) -> ControlParams:
+        par = self.declare_parameter
+        fqn = self.get_fully_qualified_name()
+        case = par('case', 4).value
+        kpz = par('kpz', -1.0).value
+        d = par('d', -1.0).value
+        try:
+            base = control_params(cfg, case=case if case else None,
+                                  kpz=kpz if kpz >= 0 else None, d=d if d >= 0 else None)
+        except ControlError as exc:
+            name = 'case' if case and case not in cfg.cases else ('kpz' if kpz < 0 else 'd')
+            raise ParamError(f"{fqn}: parameters 'case'/'kpz'/'d': {exc} (case 0 = explicit "
+                             'gains: give kpz and d >= 0)', name=name) from None
+        kp_x = par('kp_x', float(base.kp[0])).value
+        kp_y = par('kp_y', float(base.kp[1])).value
+        psi_desired = par('psi_desired', [float(v) for v in base.psi_desired]).value
+        if len(psi_desired) != 3:
+            raise ParamError(f"{fqn}: parameter 'psi_desired' needs 3 values [m], got "
+                             f'{psi_desired!r}', name='psi_desired')
+        ff = {k: par(f'feedforward.{k}', float(v)).value for k, v in base.ff.items()}
+        signs = {}
+        for s in SIGNS:
+            v = par(f'sign_{s}', int(getattr(base, f'sign_{s}'))).value
+            if v not in (-1, 1):
+                raise ParamError(f"{fqn}: parameter 'sign_{s}' must be 1 or -1, got {v!r}",
+                                 name=f'sign_{s}')
+            signs[f'sign_{s}'] = v
+        choices = {'psi_point': ('head_top', 'head_centre'), 'psi_reference': REF_KINDS,
+                   'psi_axes': ('world_parallel', 'head_fixed')}
+        strs = {}
+        for name, allowed in choices.items():
+            v = par(name, getattr(base, name)).value
+            if v not in allowed:
+                raise ParamError(f"{fqn}: parameter '{name}' must be one of {tuple(allowed)}, "
+                                 f'got {v!r}', name=name)
+            strs[name] = v
+        psi_offset = par('psi_offset', float(base.psi_offset)).value
+        slide_time = par('slide_time', float(base.slide_time)).value
+        for name, v in (('kp_x', kp_x), ('kp_y', kp_y), ('slide_time', slide_time)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ParamError(f"{fqn}: parameter '{name}' must be finite and >= 0, got {v!r}",
+                                 name=name)
+        return ControlParams(kp=(kp_x, kp_y, base.kp[2]), d=base.d,
+                             psi_desired=tuple(psi_desired), ff=ff, psi_offset=psi_offset,
+                             slide_time=slide_time, **signs, **strs)
+
+    # ---------------------------------------------------------------- trees
+    def _tree(self, side: str, pivot: str) -> _Tree:
+        root = Root(side, pivot)
+        tr = self._trees.get(root)
+        if tr is None:
+            tree = self.model.tree(root)
+            hb, hoff, roff = tree_points(tree, self.params)
+            perm = np.array([tree.joint_names.index(n) for n in T.JOINT_NAMES], dtype=np.int64)
+            tr = self._trees[root] = _Tree(root, K.pack(tree), perm,
+                                           np.asarray(tree.sign, dtype=float)[perm], tree,
+                                           np.int64(hb), hoff, roff)
+        return tr
+
+    def _state_q(self, tr: _Tree, anat, support) -> np.ndarray:
+        q = self._q
+        q[tr.perm] = tr.sgn * np.asarray(anat, dtype=np.float64)[:len(T.JOINT_NAMES)]
+        q[0] = support[3]
+        q[1] = support[4]
+        return q
+
+    # ---------------------------------------------------------------- callbacks
+    def _on_event(self, msg):
+        if msg.name == 'run_end':
+            self.finished = True
+
+    def _on_mode(self, msg):
+        self._free_floating = msg.data.partition('/')[2] == 'air'
+
+    def _on_exchange_state(self, msg):
+        side, pivot = T.parse_frame(msg.header.frame_id)
+        tr = self._tree(side, pivot)
+        pos = np.asarray(msg.position, dtype=np.float64)
+        nj = len(T.JOINT_NAMES)
+        q = np.zeros(tr.tree.n)
+        q[tr.perm] = tr.sgn * pos[:nj]
+        q[0], q[1] = pos[nj + 3], pos[nj + 4]
+        W = np.array(pos[nj:nj + 3])
+        t_ref = self._t_state if self._t_state is not None else _stamp(msg)
+        # the reference offset is the current tree's (the old support's)
+        self.core.on_exchange(tr.kt, q, W, t_ns=t_ref, t_exchange_ns=_stamp(msg),
+                              ref_off=(self._cur or tr).ref_off)
+
+    def _on_support(self, msg):
+        self._sup = msg
+        self._try()
+
+    def _on_head(self, msg):
+        self._head = msg
+        if self.head_source == 'estimate':
+            if self.feedback is not None:
+                p = msg.pose.pose.position
+                self.feedback.on_estimate(_stamp(msg), (p.x, p.y, p.z))
+            return
+        self._try()
+
+    def _on_joint_states(self, msg):
+        self._js = msg
+        self._t_state = _stamp(msg)
+        self._try()
+
+    # ---------------------------------------------------------------- control
+    def _try(self):
+        js, sup, head = self._js, self._sup, self._head
+        if self.finished or js is None or sup is None:
+            return
+        t = _stamp(js)
+        if _stamp(sup) != t or t == self._last_cmd_t:
+            return
+        if self.head_source != 'estimate' and (head is None or _stamp(head) != t):
+            return
+        if t % self.control_period_ns != 0:
+            return
+        self._last_cmd_t = t
+        self._command(t, js, sup, head)
+
+    def _command(self, t: int, js, sup, head):
+        frame = sup.header.frame_id
+        tr = self._by_frame.get(frame)
+        if tr is None:
+            tr = self._by_frame[frame] = self._tree(*T.parse_frame(frame))
+        side = tr.root.side
+        spos = sup.position
+        q = self._state_q(tr, js.position, spos)
+        W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
+        core = self.core
+        if self.head_source == 'estimate':
+            self._estimate_state(tr, frame, q, W)
+        if not self._initialized:
+            self._cur = tr
+            core.start(tr.kt, q, W, ref_off=tr.ref_off)
+            self._initialized = True
+        self._cur = tr
+        tau = core.torque(tr.kt, q, W, t_ns=t, support_right=side == 'right',
+                          free_floating=self._free_floating, head_body=tr.head_body,
+                          head_off=tr.head_off, ref_off=tr.ref_off)
+        if self.head_source == 'vision':
+            p = head.pose.pose.position
+            measured = (p.x, p.y, p.z)
+            true = point_world(core.WR, core.Wp, int(tr.head_body), tr.head_off, W)
+            if measured != true:
+                self._vision_correction(tr, q, W, np.subtract(true, measured), tau)
+        cmd = tr.sgn * tau[tr.perm]
+        self.commands += 1
+        self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
+
+    def _estimate_state(self, tr: _Tree, frame: str, q, W):
+        """Camera vision: the feedback at the first state, and at a change of support point
+        the dead-reckoned support point moved by the encoders."""
+        core = self.core
+        if core.feedback is None:
+            core.feedback = ControllerCore.initial_feedback(policy=self.estimate_policy, q=q,
+                                                            W_p_root=W)
+        elif frame != self._frame:
+            core.on_support_change(tree=tr.tree, kt=tr.kt, q=q,
+                                   old_root=Root(*T.parse_frame(self._frame)))
+        self._frame = frame
+
+    def _vision_correction(self, tr: _Tree, q, W, delta, tau):
+        """Add J_h^T dF for a head measurement off by ``-delta`` from the state's head point:
+        the Visual Lifting force is linear in the head position (Eq. 16)."""
+        from biped_sim.kinematics import body_point_jacobian, forward_kinematics
+
+        self.vision_corrections += 1
+        fr = forward_kinematics(tr.tree, q=q, W_p_root=np.zeros(3))
+        J = body_point_jacobian(tr.tree, q=q, body=int(tr.head_body), B_offset=tr.head_off,
+                                frames=fr)
+        kp = np.asarray(self.params.kp, dtype=float)
+        if self.params.psi_axes == 'head_fixed':
+            R = self.core.WR[int(tr.head_body)]
+            dF = R @ (kp * (R.T @ delta))
+        else:
+            dF = kp * delta
+        from biped_sim.tree import HEAD_CHAIN
+
+        for j in HEAD_CHAIN:
+            if j != 1:
+                tau[j] += J[:, j] @ dF
+
+
+def _stamp(msg) -> int:
+    st = msg.header.stamp
+    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def main(args=None):
+    """``ros2 run vla_biped controller [--ros-args --params-file config/params.yaml]``."""
+    return run_node(ControllerNode, args)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,169 @@
+"""Speed of the node graph over real DDS (rclpy, Fast DDS, loopback), and its baseline.
+
+* :func:`pingpong_real_time_factor`: bare rclpy, two processes: one ``JointState`` (16
+  joints) out, one ``Float64MultiArray`` (16 efforts) back per sampling period of 0.2 ms --
+  the least a lockstep plant/controller pair over DDS can do per period; simulated seconds
+  (rounds x 0.2 ms) per wall second; with the executor the nodes use
+  (:func:`vla_biped.ros.runtime.make_executor`), so the ratio compares like with like;
+* :func:`graph_real_time_factor`: the four node processes (``biped launch``), the plant's
+  own figure for the run (simulated time over the wall time from t = 0 to the end, start-up
+  and handshake not included).
+
+``biped bench --only dds`` measures both in one command, so their ratio is a like-for-like
+comparison on the same (loaded) machine.  Python here: ``python -m vla_biped.nodes.dds_bench
+pong N`` is the pong process.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Optional
+
+from vla_biped.ros.runtime import make_executor
+
+PERIOD_S = 2e-4
+_NJ = 16
+
+
+def _pong(rounds: int, events: bool = True) -> int:
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    rclpy.init()
+    node = rclpy.create_node('bench_pong')
+    out = node.create_publisher(Float64MultiArray, '/bench/command', 10)
+    n = [0]
+
+    def on_state(msg):
+        cmd = Float64MultiArray()
+        cmd.data = msg.position
+        out.publish(cmd)
+        n[0] += 1
+
+    node.create_subscription(JointState, '/bench/state', on_state, 10)
+    ex = make_executor(events=events)
+    ex.add_node(node)
+    try:
+        while rclpy.ok() and n[0] < rounds:
+            ex.spin_once(timeout_sec=1.0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
+                              events: bool = True) -> float:
+    """Simulated seconds per wall second of the bare JointState/Float64MultiArray lockstep
+    (``events``: with the nodes' executor, else rclpy's SingleThreadedExecutor)."""
+    import array
+
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from .launcher import ros_env
+
+    env = ros_env(env)
+    warm = 50
+    pong = subprocess.Popen([sys.executable, '-m', 'vla_biped.nodes.dds_bench', 'pong',
+                             str(rounds + warm), str(int(events))], env=env,
+                            stdin=subprocess.DEVNULL)
+    os.environ.update({k: v for k, v in env.items() if k.startswith('ROS_')})
+    rclpy.init()
+    node = rclpy.create_node('bench_ping')
+    try:
+        pub = node.create_publisher(JointState, '/bench/state', 10)
+        got = [0]
+        node.create_subscription(Float64MultiArray, '/bench/command',
+                                 lambda m: got.__setitem__(0, got[0] + 1), 10)
+        ex = make_executor(events=events)
+        ex.add_node(node)
+        t0 = time.monotonic()
+        while pub.get_subscription_count() < 1 or node.count_publishers('/bench/command') < 1:
+            ex.spin_once(timeout_sec=0.05)
+            if time.monotonic() - t0 > 60:
+                raise RuntimeError('bench pong did not connect within 60 s')
+        time.sleep(0.2)   # let the reverse direction match too
+        names = [f'j{i}' for i in range(_NJ)]
+        zeros = array.array('d', [0.0] * _NJ)
+
+        def one(k):
+            m = JointState()
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 200_000, 1_000_000_000)
+            m.name = names
+            m.position = zeros
+            m.velocity = zeros
+            want = got[0] + 1
+            pub.publish(m)
+            while got[0] < want:
+                ex.spin_once(timeout_sec=1.0)
+
+        for k in range(warm):
+            one(k)
+        t = time.perf_counter()
+        for k in range(rounds):
+            one(warm + k)
+        wall = time.perf_counter() - t
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        try:
+            pong.wait(10)
+        except subprocess.TimeoutExpired:
+            pong.kill()
+    return rounds * PERIOD_S / wall
+
+
+_RTF = re.compile(r'real-time factor ([0-9.]+)')
+
+
+def graph_real_time_factor(duration_s: float = 0.5, *, record: bool = True,
+                           env: Optional[dict] = None) -> float:
+    """The plant's real-time factor of a ``biped launch`` run of ``duration_s``."""
+    from .graph import default_params_file
+    from .launcher import NODES, Launch
+
+    lines = []
+    with tempfile.TemporaryDirectory(prefix='vla_biped_dds_') as tmp:
+        nodes = [n for n in NODES if record or n != 'recorder']
+        ros_args = [] if record else ['-p', 'wait_for:=[controller, vision]']
+        launch = Launch(default_params_file(), ros_args=ros_args, env=env, cwd=tmp,
+                        node_args={'plant': ['-p', f'plant:duration_s:={float(duration_s)!r}'],
+                                   'recorder': ['-p', f'recorder:bag_path:={Path(tmp) / "bag"}']},
+                        on_line=lambda node, line: lines.append((node, line)),
+                        out=open(os.devnull, 'w'), nodes=nodes)
+        status = launch.run()
+    found = [float(m.group(1)) for node, line in lines if node == 'plant'
+             for m in [_RTF.search(line)] if m]
+    if status != 0 or not found:
+        tail = '\n'.join(f'[{n}] {l}' for n, l in lines[-20:])
+        raise RuntimeError(f'the graph run failed (exit {status}):\n{tail}')
+    return found[-1]
+
+
+def dds_bench(quick: bool = False) -> dict:
+    """``biped bench`` figures: graph and ping-pong real-time factors, same command."""
+    rounds = 1000 if quick else 5000
+    dur = 0.2 if quick else 1.0
+    ping = pingpong_real_time_factor(rounds)
+    ping_st = pingpong_real_time_factor(rounds, events=False)
+    graph = graph_real_time_factor(dur)
+    return {'dds_pingpong_real_time_factor': round(ping, 4),
+            'dds_pingpong_single_threaded_real_time_factor': round(ping_st, 4),
+            'dds_graph_real_time_factor': round(graph, 4),
+            'dds_graph_over_pingpong': round(graph / ping, 3) if ping > 0 else None,
+            'dds_graph_duration_s': dur, 'dds_pingpong_rounds': rounds}
+
+
+if __name__ == '__main__':   # pragma: no cover - the pong process
+    if len(sys.argv) == 4 and sys.argv[1] == 'pong':
+        raise SystemExit(_pong(int(sys.argv[2]), bool(int(sys.argv[3]))))
+    raise SystemExit('usage: python -m vla_biped.nodes.dds_bench pong ROUNDS EVENTS(0|1)')

@@ -1,0 +1,538 @@
+"""The ``plant`` node: the hybrid dynamics as a ROS 2 node (``ros2 run vla_biped plant``).
+
+A thin adapter over :class:`biped_sim.plant.Plant`: no physics here.  Per sampling period
+(``T``, the model's ``sampling_time``) it
+
+1. publishes the state at ``t_k`` (topic table: :mod:`vla_biped.nodes.topics`): ``/clock``
+   first, then the events of the last period, footsteps, gait mode and support side on
+   change, ``/energy``, ``/tf`` and the contact wrenches at their decimations, the true head
+   pose, ``/support/joint_states`` and ``/joint_states`` last;
+2. at a control instant (``t_k`` a multiple of ``control_period``) waits for the
+   controller's command on ``/effort_controller/commands`` -- **lockstep**: nothing
+   advances until it arrives, so a run is deterministic whatever the load; between control
+   instants the last command is held (zero-order hold);
+3. appends the closed-loop log row of the period (``biped_sim.log.log_step``, exactly
+   as the in-process loop does) and advances one period with ``Plant.step(tau=...)``.
+
+Command timeout (wall clock, ``command_timeout_s``): the plant applies ``timeout_policy``
+(``zero`` torque or ``hold`` the last command) for that control period, publishes a
+``command_timeout`` status (WARN) on ``/gait/events`` and logs a warning; after
+``max_missed_commands`` consecutive timeouts it ends the run (``run_end`` with message
+``controller_lost``).  It never blocks forever.  rclpy: a steady-clock timer checks the
+deadline (and, before t = 0, waits up to ``startup_timeout_s`` for the controller and the
+vision node to be connected); embedded: the graph runner calls :meth:`command_timeout`
+when the graph is idle, since then nothing can still bring the command.
+
+The run ends at ``duration_s`` (as ``ClosedLoop``: while a whole period still fits), at a
+fall, or when asked (:meth:`end_run`); the plant then publishes a ``run_end`` status and the
+final ``/energy``, and on rclpy shuts its process down (``rclpy.try_shutdown``), which ends
+the launch.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from biped_sim import contact as C
+from biped_sim import kernel as K
+from biped_sim.frames import point_world, quat_from_matrix
+from biped_sim.log import L_LEN, log_step
+from biped_sim.model import Model, load as load_model
+from biped_sim.plant import Plant
+from vla_biped.ros import ParamError
+from vla_biped.ros.runtime import RCLPY, NodeBase, run_node
+from biped_sim.tree import Root, other
+
+from . import topics as T
+from .handshake import pending, wait_for_parameter
+from .wire import Wire
+
+POLICIES = ('zero', 'hold')
+#: exit status of the plant process (and so of ``biped launch``) per end of the run
+EXIT_STATUS = {'duration': 0, 'fall': 0, 'interrupted': 130, 'controller_lost': 3}
+WORLD = 'world'
+BASE = 'pelvis'
+DIAG_HW = 'plant'
+_ENERGY_DIMS = [(name, 1, 1) for name in T.ENERGY_FIELDS]
+
+
+@functools.lru_cache(maxsize=8)
+def model_for(config: str) -> Model:
+    """The model of a ``config`` parameter ('' = the package's config/model.yaml)."""
+    return load_model(config or None)
+
+
+@dataclass
+class TreeInfo:
+    """Index maps of one support-rooted tree: anatomical joint i (JOINT_NAMES order) is tree
+    coordinate perm[i], angle = sgn[i] * q[perm[i]]."""
+    root: Root
+    perm: np.ndarray
+    sgn: np.ndarray
+    pelvis: int
+    pelvis_com: np.ndarray
+    head_body: int
+    head_off: np.ndarray
+
+    @classmethod
+    def of(cls, tree, psi_point: str) -> 'TreeInfo':
+        perm = np.array([tree.joint_names.index(n) for n in T.JOINT_NAMES], dtype=np.int64)
+        hb, hoff = tree.point(psi_point)
+        pel = tree.body_names.index(BASE)
+        return cls(tree.root, perm, np.asarray(tree.sign, dtype=float)[perm], pel,
+                   np.array(tree.com[pel], dtype=float), int(hb), np.array(hoff, dtype=float))
+
+
+def _positive_int(node, name, default):
+    v = node.declare_parameter(name, default).value
+    if v < 1:
+        raise ParamError(f"{node.get_fully_qualified_name()}: parameter '{name}' must be >= 1, "
+                         f'got {v}', name=name)
+    return v
+
+
+def control_steps(node, control_period: float, dt_ns: int) -> int:
+    """Sampling periods per control period; a ParamError unless a positive multiple of T."""
+    m = round(control_period * 1e9 / dt_ns) if math.isfinite(control_period) else 0
+    if m < 1 or abs(m * dt_ns - control_period * 1e9) > 1e-3:
+        raise ParamError(
+            f"{node.get_fully_qualified_name()}: parameter 'control_period' must be a positive "
+            f'multiple of the sampling time {dt_ns * 1e-9:g} s, got {control_period!r}',
+            name='control_period')
+    return m
+
+
+class PlantNode(NodeBase):
+    """The plant node (see the module doc).  ``model``: a :class:`~biped_sim.model.Model` to use
+    instead of loading the ``config`` parameter (embedded graph); ``keep_torques``: keep the
+    torque (tree order) applied at every step in :attr:`applied_torques` (tests)."""
+
+    def __init__(self, *, model: Optional[Model] = None, keep_torques: bool = False,
+                 node_name: str = 'plant', **kwargs):
+        super().__init__(node_name, **kwargs)
+        par = self.declare_parameter
+        fqn = self.get_fully_qualified_name()
+        config = par('config', '').value
+        self.model = model if model is not None else model_for(config)
+        cfg = self.model.config
+        self.dt_ns = int(cfg.sampling_time_ns)
+        duration_s = par('duration_s', 30.0).value
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise ParamError(f"{fqn}: parameter 'duration_s' must be positive, got "
+                             f'{duration_s!r}', name='duration_s')
+        self.duration_ns = int(round(duration_s * 1e9))
+        self.control_steps = control_steps(self, par('control_period', self.dt_ns / 1e9).value,
+                                           self.dt_ns)
+        self.psi_point = par('psi_point', str(cfg.choice('psi_point'))).value
+        if self.psi_point not in ('head_top', 'head_centre'):
+            raise ParamError(f"{fqn}: parameter 'psi_point' must be head_top or head_centre, "
+                             f'got {self.psi_point!r}', name='psi_point')
+        self.command_timeout_s = par('command_timeout_s', 1.0).value
+        if not self.command_timeout_s > 0:
+            raise ParamError(f"{fqn}: parameter 'command_timeout_s' must be positive",
+                             name='command_timeout_s')
+        self.timeout_policy = par('timeout_policy', 'zero').value
+        if self.timeout_policy not in POLICIES:
+            raise ParamError(f"{fqn}: parameter 'timeout_policy' must be one of {POLICIES}, got "
+                             f'{self.timeout_policy!r}', name='timeout_policy')
+        self.max_missed = _positive_int(self, 'max_missed_commands', 10)
+        self.startup_timeout_s = par('startup_timeout_s', 30.0).value
+        self.tf_dec = _positive_int(self, 'tf_decimation', 50)
+        self.contact_dec = _positive_int(self, 'contact_decimation', 10)
+        self.energy_dec = _positive_int(self, 'energy_decimation', 50)
+
+        self.wait_for = wait_for_parameter(self)
+        self.exit_status = 0
+        self.wire = Wire(self.runtime)
+        self._pub = {t.name: self.create_publisher(t.type, t.name, T.writer_qos(t))
+                     for t in T.published_by('plant') if t.name != '/tf' or self.wire.has_tf}
+        if not self.wire.has_tf:
+            self.get_logger().warning(
+                "tf2_msgs is not installed: the plant does not publish /tf (the recorder "
+                "derives world -> pelvis from the state, at tf_decimation)")
+        cmd = T.topic(T.COMMAND_TOPIC)
+        self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command, cmd.qos)
+
+        pl = self.plant = Plant(self.model)
+        pl.on_exchange = self._on_exchange
+        cap = self.duration_ns // self.dt_ns + 2
+        self.log = np.zeros((cap, L_LEN))
+        self._log_n = np.zeros(1, dtype=np.int64)
+        self._ws = K.workspace(pl.tree.n)
+        self._WR = np.zeros((pl.tree.n, 3, 3))
+        self._Wp = np.zeros((pl.tree.n, 3))
+        self._trees: Dict[Root, TreeInfo] = {}
+        self._cmd = np.zeros(len(T.JOINT_NAMES))      # held command (anatomical)
+        self._applied = np.zeros(len(T.JOINT_NAMES))  # applied over the last period
+        self.keep_torques = keep_torques
+        self.applied_torques: List[np.ndarray] = []
+        self._n_events = 0
+        self._n_footsteps = 0
+        self._last_side = None
+        self._last_mode_key = None
+        self._last_mode = None
+        self._side_at_step = pl.root.side
+        self._frames_t = -1
+        # run state
+        self.started = False
+        self.finished = False
+        self.done = False
+        self.end_reason: Optional[str] = None
+        self.waiting = False
+        self._wait_start = 0.0
+        self._missed_in_row = 0
+        self.command_timeouts = 0
+        self.timeout_log: List[tuple] = []     # (t_ns, waited_s, policy)
+        self.stray_commands = 0
+        self.bad_commands = 0
+        self.commands = 0
+        self._timer = None
+        self._start_wall = time.monotonic()
+        if self.runtime == RCLPY:
+            self._setup_rclpy()
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def t_ns(self) -> int:
+        return self.plant.t_ns
+
+    def log_rows(self) -> np.ndarray:
+        """The closed-loop log (rows of biped_sim.log.LOG_NAMES) so far."""
+        return self.log[: int(self._log_n[0])].copy()
+
+    def _info(self, tree) -> TreeInfo:
+        if tree is self._info_tree:
+            return self._info_last
+        info = self._trees.get(tree.root)
+        if info is None:
+            info = self._trees[tree.root] = TreeInfo.of(tree, self.psi_point)
+        self._info_tree, self._info_last = tree, info
+        return info
+
+    _info_tree = None
+    _info_last = None
+
+    def _frames(self):
+        """World frames (root at the origin) of the current state, computed once per state."""
+        pl = self.plant
+        if self._frames_t != pl.t_ns or self._frames_tree is not pl.tree:
+            K._joint_transforms(pl.kt, pl.q, self._ws.R, self._ws.ph)
+            C.world_frames(pl.kt, self._ws, self._WR, self._Wp)
+            self._frames_t = pl.t_ns
+            self._frames_tree = pl.tree
+        return self._WR, self._Wp
+
+    _frames_tree = None
+
+    def _is_control_instant(self) -> bool:
+        return (self.plant.t_ns // self.dt_ns) % self.control_steps == 0
+
+    def _event(self, level: int, kind: str, message: str, t_ns: int, side: str = '', **values):
+        vals = {'t_ns': str(int(t_ns)), 'side': side}
+        vals.update({k: str(v) for k, v in values.items()})
+        self._pub['/gait/events'].publish(
+            self.wire.diagnostic(level, kind, message, DIAG_HW, vals))
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_state(self, final: Optional[str] = None):
+        pl = self.plant
+        w = self.wire
+        pub = self._pub
+        t = pl.t_ns
+        k = t // self.dt_ns
+        pub['/clock'].publish(w.clock(t))
+        # hybrid events of the last period (and exchanges' footsteps)
+        evs = pl.events
+        for i in range(self._n_events, len(evs)):
+            e = evs[i]
+            level = T.EVENT_KINDS.get(e.kind, (0, ''))[0]
+            # the ordinal keeps two equal events of one instant apart (a bag reader drops
+            # byte-identical records at one log time as duplicates)
+            self._event(level, e.kind, e.detail, e.t_ns, e.side, index=i)
+        self._n_events = len(evs)
+        while self._n_footsteps < len(pl.support_positions):
+            i = self._n_footsteps
+            stamp = 0 if i == 0 else pl.exchange_times_ns[i - 1]
+            first = pl.model.config.support_side
+            side = first if i % 2 == 0 else other(first)   # every exchange swaps the side
+            ankle = pl.point(f'{side}_ankle')
+            pub['/gait/footstep'].publish(
+                w.point_stamped(stamp, WORLD, (ankle[0], pl.support_positions[i], ankle[2])))
+            self._n_footsteps += 1
+        if pl.root.side != self._last_side:
+            self._last_side = pl.root.side
+            pub['/gait/support_side'].publish(w.string(pl.root.side))
+        mkey = pl.mode_key()
+        if mkey != self._last_mode_key:
+            self._last_mode_key = mkey
+            name = pl.gait_mode().name
+            if name != self._last_mode:
+                self._last_mode = name
+                pub['/gait/mode'].publish(w.string(name))
+        if final is not None:
+            self._publish_run_end(final)
+        if final is not None or k % self.energy_dec == 0:
+            self._publish_energy()
+        info = self._info(pl.tree)
+        WR, Wp = self._frames()
+        W = pl.W_p_root
+        if (final is not None or k % self.tf_dec == 0) and '/tf' in pub:
+            pel = point_world(WR, Wp, info.pelvis, info.pelvis_com, W)
+            pub['/tf'].publish(w.tf([(t, WORLD, BASE, pel, quat_from_matrix(WR[info.pelvis]))]))
+        if k >= 1 and (k % self.contact_dec == 0 or final is not None):
+            self._publish_contacts(t - self.dt_ns)
+        head = point_world(WR, Wp, info.head_body, info.head_off, W)
+        pub['/head_pose/ground_truth'].publish(
+            w.pose_stamped(t, WORLD, head, quat_from_matrix(WR[info.head_body])))
+        q, qd = pl.q, pl.qd
+        pub['/support/joint_states'].publish(w.joint_state(
+            t, T.frame_of(pl.root.side, pl.root.pivot), T.SUPPORT_JOINT_NAMES,
+            (W[0], W[1], W[2], q[0], q[1]), (0.0, 0.0, 0.0, qd[0], qd[1])))
+        pub['/joint_states'].publish(w.joint_state(
+            t, '', T.JOINT_NAMES, info.sgn * q[info.perm], info.sgn * qd[info.perm],
+            self._applied))
+
+    def _publish_energy(self):
+        pl = self.plant
+        b = pl.books
+        le = pl.link_energies()
+        data = (b.input, b.viscous, b.friction, b.impact, b.stop_impact, b.constraint_work,
+                b.stop_work, le.E_p, le.E_k, le.E_v, le.E_Q, pl.E_Q0)
+        sp = pl.support_pull
+        data += (sp.time_s, sp.impulse_ns, sp.min_force_n)
+        self._pub['/energy'].publish(self.wire.float64_array(data, _ENERGY_DIMS))
+
+    def _publish_contacts(self, stamp: int):
+        f = self.plant.contact_forces()
+        sup = (0.0, f['support_tangential'], f['support_normal'])
+        free = (0.0, f['free_toe_tangential'] + f['free_heel_tangential'],
+                f['free_toe_normal'] + f['free_heel_normal'])
+        left, right = (sup, free) if self._side_at_step == 'left' else (free, sup)
+        self._pub['/contact/left_foot'].publish(self.wire.wrench_stamped(stamp, WORLD, left))
+        self._pub['/contact/right_foot'].publish(self.wire.wrench_stamped(stamp, WORLD, right))
+
+    def _publish_run_end(self, reason: str):
+        pl = self.plant
+        level = 0 if reason == 'duration' else (2 if reason in ('fall', 'simulator_failure') else 1)
+        self._event(level, 'run_end', reason, pl.t_ns, pl.root.side, steps=pl.steps,
+                    sim_time_s=repr(pl.t_ns * 1e-9), command_timeouts=self.command_timeouts)
+
+    def _on_exchange(self, plant: Plant, t_ns: int):
+        """Before a re-rooting: the state the controller restarts its reference slide from."""
+        info = self._info(plant.tree)
+        q, qd, W = plant.q, plant.qd, plant.W_p_root
+        pos = np.concatenate((info.sgn * q[info.perm], (W[0], W[1], W[2], q[0], q[1])))
+        vel = np.concatenate((info.sgn * qd[info.perm], (0.0, 0.0, 0.0, qd[0], qd[1])))
+        eff = np.concatenate((self._cmd, np.zeros(len(T.SUPPORT_JOINT_NAMES))))
+        self._pub['/gait/exchange_state'].publish(self.wire.joint_state(
+            t_ns, T.frame_of(plant.root.side, plant.root.pivot),
+            T.JOINT_NAMES + T.SUPPORT_JOINT_NAMES, pos, vel, eff))
+
+    # ------------------------------------------------------------------ running
+    def start(self):
+        """Publish the state at t = 0 and begin (idempotent)."""
+        if self.started:
+            return
+        self.started = True
+        self._start_wall = time.monotonic()
+        final = 'duration' if self.duration_ns < self.dt_ns else None
+        self._publish_state(final)
+        if final:
+            self._finish(final)
+        else:
+            self._continue()
+
+    def _continue(self):
+        """After a state was published: wait for a command at a control instant, else hold."""
+        while not self.finished:
+            if self._is_control_instant():
+                self.waiting = True
+                self._wait_start = time.monotonic()
+                return
+            self._step_once()
+
+    def _step_once(self):
+        pl = self.plant
+        info = self._info(pl.tree)
+        tau = np.zeros(pl.tree.n)
+        tau[info.perm] = info.sgn * self._cmd
+        WR, Wp = self._frames()
+        log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root, np.int64(info.head_body),
+                 info.head_off, pl.root.side == 'right', np.int64(pl.t_ns), WR, Wp, self.log,
+                 self._log_n)
+        if self.keep_torques:
+            self.applied_torques.append(tau.copy())
+        self._applied = self._cmd
+        self._side_at_step = pl.root.side
+        pl.step(tau=tau)
+        pl.check_books_if_due()
+        final = None
+        if pl.fallen is not None:
+            final = 'simulator_failure' if pl.fallen.simulator else 'fall'
+        elif pl.t_ns + self.dt_ns > self.duration_ns:
+            final = 'duration'
+        self._publish_state(final)
+        if final:
+            self._finish(final)
+
+    def _finish(self, reason: str):
+        self.finished = True
+        self.waiting = False
+        self.end_reason = reason
+        pl = self.plant
+        msg = (f'run ended ({reason}) at t = {pl.t_ns * 1e-9:.4f} s after {pl.steps} support '
+               f'exchange(s)')
+        if pl.fallen is not None:
+            msg += f': {pl.fallen.reason}'
+        if self.command_timeouts:
+            msg += f'; {self.command_timeouts} command timeout(s), policy {self.timeout_policy}'
+        wall = time.monotonic() - self._start_wall
+        if wall > 0:
+            # from t = 0 (handshake and loading excluded): what biped bench reads
+            msg += f'; {wall:.3f} s wall, real-time factor {pl.t_ns * 1e-9 / wall:.4f}'
+        self.get_logger().info(msg)
+        self.exit_status = EXIT_STATUS.get(reason, 1)
+        # rclpy: run_node ends the process (after drain: every message delivered)
+        self.done = True
+
+    def end_run(self, reason: str = 'interrupted'):
+        """End the run now (Ctrl-C, controller lost): report it and publish the final energy."""
+        if self.finished:
+            return
+        self._publish_run_end(reason)
+        self._publish_energy()
+        self._finish(reason)
+
+    def _on_command(self, msg):
+        if self.finished or not self.waiting:
+            self.stray_commands += 1
+            return
+        data = np.asarray(msg.data, dtype=np.float64)
+        if data.shape != (len(T.JOINT_NAMES),) or not np.all(np.isfinite(data)):
+            self.bad_commands += 1
+            self._event(1, 'bad_command', f'{data.shape[0]} efforts, finite: '
+                        f'{bool(np.all(np.isfinite(data)))}', self.plant.t_ns,
+                        self.plant.root.side)
+            return
+        self.commands += 1
+        self._cmd = data.copy()
+        self.waiting = False
+        self._missed_in_row = 0
+        self._step_once()
+        self._continue()
+
+    def command_timeout(self, waited_s: Optional[float] = None):
+        """No command came for the current control period: apply the timeout policy."""
+        if not self.waiting or self.finished:
+            return
+        pl = self.plant
+        waited = time.monotonic() - self._wait_start if waited_s is None else waited_s
+        self.command_timeouts += 1
+        self._missed_in_row += 1
+        self.timeout_log.append((pl.t_ns, waited, self.timeout_policy))
+        self._event(1, 'command_timeout', f'no command for t = {pl.t_ns} ns; policy '
+                    f'{self.timeout_policy}', pl.t_ns, pl.root.side, policy=self.timeout_policy,
+                    waited_s=f'{waited:.6f}', in_a_row=self._missed_in_row)
+        if self.command_timeouts <= 3 or self._missed_in_row >= self.max_missed:
+            self.get_logger().warning(
+                f'no torque command for t = {pl.t_ns * 1e-9:.4f} s within '
+                f'{self.command_timeout_s:g} s: applying {self.timeout_policy} '
+                f'({self._missed_in_row} in a row)')
+        if self._missed_in_row >= self.max_missed:
+            self.end_run('controller_lost')
+            return
+        if self.timeout_policy == 'zero':
+            self._cmd = np.zeros(len(T.JOINT_NAMES))
+        self.waiting = False
+        self._step_once()
+        self._continue()
+
+    # ------------------------------------------------------------------ rclpy
+    def _setup_rclpy(self):
+        """rclpy only: load the compiled kernels now (a cold JIT cache takes minutes: that
+        must not fall into the first period), then a steady-clock timer (the sim clock stands
+        still while waiting) for the start handshake and the command deadline (rclpy Jazzy
+        ``Node.create_timer(..., clock=)``)."""
+        from rclpy.clock import Clock, ClockType
+
+        self._warm_up()
+        self._start_wall = self._last_report = time.monotonic()
+        self._writers = {name: p._pub for name, p in self._pub.items()}
+        period = min(0.01, self.command_timeout_s / 4.0)
+        self._timer = self.ros_node.create_timer(period, self._on_wall_timer,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _warm_up(self):
+        """One step of a scratch plant and one log row (the kernels the run calls)."""
+        scratch = Plant(self.model)
+        n = scratch.tree.n
+        info = TreeInfo.of(scratch.tree, self.psi_point)
+        WR, Wp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+        ws = K.workspace(n)
+        K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
+        C.world_frames(scratch.kt, ws, WR, Wp)
+        log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
+        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch.kernel_buffers().mode,
+                 scratch.W_p_root, np.int64(info.head_body), info.head_off,
+                 scratch.root.side == 'right', np.int64(0), WR, Wp, log, cnt)
+        scratch.step(tau=np.zeros(n))
+        scratch.contact_forces()
+        scratch.link_energies()
+
+    def _on_wall_timer(self):
+        if self.finished:
+            return
+        now = time.monotonic()
+        if not self.started:
+            waiting = pending(self.ros_node, self._writers, self.wait_for)
+            if 'controller' in self.wait_for and not self._pub_count_ok():
+                waiting.append(f'{T.COMMAND_TOPIC}: no matched controller publisher')
+            if not waiting:
+                self.get_logger().info(
+                    f'every subscriber matched ({", ".join(self.wait_for) or "none"}) after '
+                    f'{now - self._start_wall:.2f} s: starting t = 0')
+                self.start()
+            elif now - self._start_wall > self.startup_timeout_s:
+                self.get_logger().warning(
+                    f'starting after {self.startup_timeout_s:g} s without a complete graph: '
+                    + '; '.join(waiting))
+                self.start()
+            elif now - self._last_report > 5.0:
+                self._last_report = now
+                self.get_logger().info('start handshake: ' + '; '.join(waiting))
+            return
+        if self.waiting and now - self._wait_start >= self.command_timeout_s:
+            self.command_timeout(now - self._wait_start)
+
+    def drain(self, timeout_s: float = 2.0):
+        """rclpy, at the end of the process: a run still going ends as interrupted (its
+        ``run_end`` and final ``/energy`` published), and every message is delivered to the
+        matched readers before the writers go."""
+        from rclpy.duration import Duration
+
+        if not self.finished:
+            if self.started:
+                self.end_run('interrupted')
+            else:
+                self.finished, self.end_reason, self.exit_status = True, 'interrupted', 130
+                return
+        for pub in self._pub.values():
+            pub._pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
+    def _pub_count_ok(self) -> bool:
+        return self._cmd_sub.get_publisher_count() > 0
+
+
+def main(args=None):
+    """``ros2 run vla_biped plant [--ros-args --params-file config/params.yaml]``."""
+    return run_node(PlantNode, args)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,384 @@
+"""The ``recorder`` node: every topic of the table into a rosbag2 MCAP bag
+(``ros2 run vla_biped recorder``).
+
+Writes with :class:`vla_biped.ros.recorder.BagRecorder` (profile ros2, ros2msg schemas, cdr
+messages, offered QoS metadata, metadata.yaml at close; chunks with CRCs so that a SIGKILL
+loses at most the chunk in progress).  Every message's log time is the **simulated** time
+at its publication, in integer ns:
+
+* embedded runtime (``biped walk``): the recorder taps the context
+  (``EmbeddedContext.add_tap``) and writes each message at its publication, with the sim
+  time then, serialized by the fast CDR of :mod:`vla_biped.nodes.wire`;
+* rclpy (a process of the node graph): one *raw* subscription per topic (the CDR as it came
+  off the wire, no deserialization), reliable and KEEP_ALL, so nothing is dropped.  The log
+  time is the simulated time at publication, as on the embedded runtime: the stamp of the
+  last ``/clock`` message the plant published before the message was published (the DDS
+  source timestamps of both, one host's clock; the plant publishes ``/clock`` first in each
+  period and waits in lockstep for the command, so that order is causal).  A message is
+  written once a later ``/clock`` has arrived, or at the end.  Where ``tf2_msgs`` is not
+  installed (the PyPI wheels) nobody can publish ``/tf`` and ``/tf_static``; the recorder
+  then derives them from the recorded state as the embedded graph publishes them (the
+  plant's world -> pelvis every ``tf_decimation`` periods and at the end of the run,
+  robot_state_publisher's link transforms at ``publish_frequency``, the fixed joints once),
+  and writes ``/robot_description`` (``derive_tf``: auto | true | false).
+
+Parameters: ``bag_path`` (the bag directory; '' = ``vla_biped_<date>_<time>`` in the current
+directory; it must not exist), ``compression`` (zstd | lz4 | none, per chunk),
+``chunk_size`` [bytes], ``flush_interval_s`` (simulated seconds after which a chunk is
+ended even if not full: the most a SIGKILL loses; 0 = only by size), ``topics`` (default:
+every topic of the table).  The bag is finished by :meth:`close` (on destroy, so on
+Ctrl-C / SIGTERM under ``run_node``, after :meth:`drain` has taken what is still in flight).
+"""
+
+from __future__ import annotations
+
+import bisect
+import struct
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from biped_sim.frames import point_world, quat_axis_angle, quat_from_matrix
+from vla_biped.ros import ParamError, RecorderError, RosRuntimeError
+from vla_biped.ros.recorder import BagRecorder
+from vla_biped.ros.qos import QosProfile
+from vla_biped.ros.runtime import EMBEDDED, NodeBase, run_node
+
+from . import topics as T
+from .wire import SERIALIZERS, Wire
+
+_STAMP = struct.Struct('<iI').unpack_from
+#: what the recorder asks of every topic on rclpy: nothing may be dropped
+RECORD_QOS = QosProfile(depth=1, history='keep_all')
+DERIVED = ('/tf', '/tf_static', '/robot_description')
+
+
+class RecorderNode(NodeBase):
+    """The recorder node (see the module doc).  ``custom_data``: extra bag metadata."""
+
+    #: run_node: rclpy 7.1.6's EventsExecutor fails on raw subscriptions with message info
+    events_executor = False
+
+    def __init__(self, *, node_name: str = 'recorder', custom_data: Optional[dict] = None,
+                 **kwargs):
+        super().__init__(node_name, **kwargs)
+        par = self.declare_parameter
+        fqn = self.get_fully_qualified_name()
+        bag_path = par('bag_path', '').value
+        compression = par('compression', 'zstd').value
+        chunk_size = par('chunk_size', 1 << 20).value
+        flush_s = par('flush_interval_s', 1.0).value
+        names = par('topics', [t.name for t in T.TOPICS]).value
+        # extra bag metadata (rosbag2 custom_data) as 'key=value' strings, e.g. the run's
+        # case and gains, which biped analyze reports
+        meta = par('metadata', ['vla_biped.source=rclpy']).value
+        bad = [m for m in meta if '=' not in m]
+        if bad:
+            raise ParamError(f"{fqn}: parameter 'metadata' takes 'key=value' strings, got "
+                             f'{bad}', name='metadata')
+        if self.runtime != EMBEDDED:
+            custom_data = dict((m.split('=', 1) for m in meta), **(custom_data or {}))
+        unknown = [n for n in names if n not in T.TOPIC_BY_NAME]
+        if unknown:
+            raise ParamError(f"{fqn}: parameter 'topics' names unknown topic(s) {unknown}; the "
+                             f'table has {[t.name for t in T.TOPICS]}', name='topics')
+        if not bag_path:
+            bag_path = time.strftime('vla_biped_%Y_%m_%d-%H_%M_%S')
+        self.topics = {n: (T.topic(n).type, T.topic(n).qos) for n in names}
+        try:
+            self.bag = BagRecorder(
+                Path(bag_path), self.topics, chunk_size=chunk_size, compression=compression,
+                flush_interval_ns=int(flush_s * 1e9) if flush_s > 0 else None,
+                custom_data=dict(custom_data or {}, **{'vla_biped.recorder': fqn}))
+        except RecorderError as exc:
+            raise RecorderError(f'{fqn}: {exc}') from exc
+        self.path = self.bag.path
+        self._tap = None
+        self.derive = None
+        derive = par('derive_tf', 'auto').value
+        if derive not in ('auto', 'true', 'false'):
+            raise ParamError(f"{fqn}: parameter 'derive_tf' must be auto, true or false, got "
+                             f'{derive!r}', name='derive_tf')
+        tf_dec = par('tf_decimation', 50).value
+        rsp_hz = par('publish_frequency', 100.0).value
+        if self.runtime == EMBEDDED:
+            # the bag's own tap: one call per message, straight into the chunk in progress
+            self._tap_fn = self.bag.make_tap(SERIALIZERS)
+            self._tap = self.context.add_tap(self._tap_fn, topics=list(self.topics))
+            return
+        from vla_biped.ros import messages as M
+
+        if derive == 'true' or (derive == 'auto'
+                                and not M.rclpy_available('tf2_msgs/msg/TFMessage')):
+            from .plant_node import model_for
+
+            model = model_for(par('config', '').value)
+            self.derive = TfDerivation(model, tf_decimation=tf_dec, publish_frequency=rsp_hz)
+            self.get_logger().warning(
+                'tf2_msgs is not installed: /tf, /tf_static and /robot_description are '
+                'derived from the recorded state (as the plant and robot_state_publisher '
+                'publish them)')
+        self._clock_w: List[int] = []      # source timestamps of the /clock messages
+        self._clock_t: List[int] = []      # their stamps
+        self._pending: List[tuple] = []    # (source timestamp, topic, cdr) not yet timed
+        self._last_rx = time.monotonic()
+        self._run_end = None
+        for n, (type_name, _) in self.topics.items():
+            if self.derive is not None and n in DERIVED:
+                continue
+            self.create_subscription(type_name, n, self._raw_callback(n), RECORD_QOS,
+                                     raw=True)
+        if self.derive is not None:
+            for topic, t, data in self.derive.static():
+                if topic in self.topics:
+                    self.bag.write(topic, data, t)
+
+    def _on_tap(self, topic, type_name, msg, t_ns):
+        """What the tap does with one message (the tap is :meth:`BagRecorder.make_tap`'s)."""
+        self._tap_fn(topic, type_name, msg, t_ns)
+
+    # ---------------------------------------------------------------- rclpy
+    def _raw_callback(self, topic):
+        if topic == '/clock':
+            def cb(data, info):
+                self._last_rx = time.monotonic()
+                w = info['source_timestamp']
+                sec, nsec = _STAMP(data, 4)
+                self._clock_w.append(w)
+                self._clock_t.append(sec * 1_000_000_000 + nsec)
+                self.bag.write(topic, data, self._clock_t[-1])
+                self._resolve(w)
+            return cb
+        derive = self.derive
+        on_state = derive is not None and topic in ('/joint_states', '/support/joint_states')
+
+        def cb(data, info):
+            self._last_rx = time.monotonic()
+            self._pending.append((info['source_timestamp'], topic, data))
+            if on_state:
+                for dtopic, t, ddata in derive.on_state(topic, data):
+                    self.bag.write(dtopic, ddata, t)
+            elif topic == '/gait/events' and b'run_end' in data:
+                self._run_end = data
+        return cb
+
+    def _time_of(self, w: int) -> int:
+        """Sim time at source timestamp ``w``: the stamp of the last /clock published at or
+        before it (0 before the first, as use_sim_time before /clock)."""
+        i = bisect.bisect_right(self._clock_w, w)
+        return self._clock_t[i - 1] if i else 0
+
+    def _resolve(self, w_clock: Optional[int]):
+        """Write the pending messages published before ``w_clock`` (None: all)."""
+        if not self._pending:
+            return
+        keep = []
+        for item in self._pending:
+            if w_clock is None or item[0] < w_clock:
+                self.bag.write(item[1], item[2], self._time_of(item[0]))
+            else:
+                keep.append(item)
+        self._pending = keep
+
+    def drain(self, quiet_s: float = 0.3, max_s: float = 5.0):
+        """Take what is still in flight (rclpy): spin until ``quiet_s`` without a message."""
+        if self.runtime == EMBEDDED or self.bag.closed:
+            return
+        import rclpy
+
+        t0 = time.monotonic()
+        self._last_rx = t0
+        while rclpy.ok(context=self.ros_node.context) and time.monotonic() - t0 < max_s:
+            rclpy.spin_once(self.ros_node, timeout_sec=0.05)
+            if time.monotonic() - self._last_rx > quiet_s:
+                break
+
+    @property
+    def message_counts(self):
+        return self.bag.message_counts
+
+    def close(self):
+        """Finish the bag (idempotent)."""
+        if self._tap is not None:
+            self.context.remove_tap(self._tap)
+            self._tap = None
+        if self.runtime != EMBEDDED and not self.bag.closed:
+            self._resolve(None)
+            if self.derive is not None:
+                for topic, t, data in self.derive.final(self._run_end):
+                    self.bag.write(topic, data, t)
+        self.bag.close()
+
+    def destroy_node(self):
+        self.close()
+        super().destroy_node()
+
+
+def parse_urdf_joints(urdf: str):
+    """(moving, fixed) joints of a URDF: dicts name, type, parent, child, xyz, axis
+    (the URDFs of this package have zero rpy on every joint)."""
+    root = ET.fromstring(urdf)
+    moving, fixed = [], []
+    for j in root.iter('joint'):
+        origin = j.find('origin')
+        xyz = tuple(float(v) for v in (origin.get('xyz', '0 0 0') if origin is not None
+                                        else '0 0 0').split())
+        rpy = tuple(float(v) for v in (origin.get('rpy', '0 0 0') if origin is not None
+                                        else '0 0 0').split())
+        if any(rpy):
+            raise RosRuntimeError(f"joint {j.get('name')}: non-zero rpy is not supported here")
+        axis_el = j.find('axis')
+        axis = tuple(float(v) for v in (axis_el.get('xyz') if axis_el is not None
+                                         else '1 0 0').split())
+        d = {'name': j.get('name'), 'type': j.get('type'), 'parent': j.find('parent').get('link'),
+             'child': j.find('child').get('link'), 'xyz': xyz, 'axis': axis}
+        (fixed if d['type'] == 'fixed' else moving).append(d)
+    return moving, fixed
+
+
+class TfDerivation:
+    """/tf, /tf_static and /robot_description from the recorded state, as the embedded graph
+    publishes them: the plant's world -> pelvis (its floating base, the same float operations
+    on the same tree coordinates, so bit-identical) every ``tf_decimation`` periods and at
+    the final state, then robot_state_publisher's parent -> child transform of every moving
+    URDF joint on the grid of ``publish_frequency``; the fixed joints on /tf_static."""
+
+    def __init__(self, model, *, tf_decimation: int, publish_frequency: float):
+        from biped_sim import kernel as K
+        from biped_sim.urdf import urdf_string
+
+        self.model = model
+        self.dt_ns = int(model.config.sampling_time_ns)
+        self.tf_dec = int(tf_decimation)
+        self.period_ns = int(round(1e9 / publish_frequency)) if publish_frequency > 0 else 0
+        self.urdf = urdf_string(model)
+        self.moving, self.fixed = parse_urdf_joints(self.urdf)
+        self.wire = Wire('embedded')
+        self._ser_tf = SERIALIZERS['tf2_msgs/msg/TFMessage']
+        self._ser_str = SERIALIZERS['std_msgs/msg/String']
+        self._js: Dict[int, object] = {}       # stamp -> /joint_states waiting for its support
+        self._sup: Dict[int, object] = {}
+        self._next_rsp = 0
+        self._index = None
+        self._trees = {}
+        n = model.tree().n
+        self._ws = K.workspace(n)
+        self._WR = np.zeros((n, 3, 3))
+        self._Wp = np.zeros((n, 3))
+        self._plant_done = set()
+        self._rsp_wait = {}
+        self._last = None                       # (stamp, js, sup) of the newest state
+
+    def static(self):
+        """(topic, log time, cdr) of /robot_description and /tf_static (at t = 0)."""
+        tf = self.wire.tf([(0, j['parent'], j['child'], j['xyz'], (0.0, 0.0, 0.0, 1.0))
+                           for j in self.fixed])
+        return [('/robot_description', 0, self._ser_str(self.wire.string(self.urdf))),
+                ('/tf_static', 0, self._ser_tf(tf))]
+
+    def on_state(self, topic: str, data: bytes):
+        """Derived (topic, log time, cdr) for a /joint_states or /support/joint_states."""
+        sec, nsec = _STAMP(data, 4)
+        t = sec * 1_000_000_000 + nsec
+        k = t // self.dt_ns
+        plant_due = k % self.tf_dec == 0
+        rsp_due = topic == '/joint_states' and t >= self._next_rsp
+        box = self._js if topic == '/joint_states' else self._sup
+        box[t] = data
+        other = self._sup if topic == '/joint_states' else self._js
+        out = []
+        if rsp_due:
+            item = self._rsp_tf(t, data)
+            if plant_due and t not in self._plant_done:
+                self._rsp_wait[t] = item     # the plant publishes its /tf first
+            else:
+                out.append(item)
+        if t in other:
+            js, sup = (data, other.pop(t)) if topic == '/joint_states' else (other.pop(t), data)
+            box.pop(t, None)
+            self._last = (t, js, sup)
+            if plant_due:
+                out.insert(0, self._plant_tf(t, js, sup))
+                if t in self._rsp_wait:
+                    out.append(self._rsp_wait.pop(t))
+        # keep only what can still be paired (the two topics arrive in either order)
+        for d in (self._js, self._sup):
+            if len(d) > 64:
+                for old in sorted(d)[:-64]:
+                    del d[old]
+        return out
+
+    def final(self, run_end_cdr: Optional[bytes]):
+        """The plant's /tf at the final state of a run that ended by duration or fall."""
+        if run_end_cdr is None or self._last is None:
+            return []
+        from rclpy.serialization import deserialize_message
+
+        from vla_biped.ros import messages as M
+
+        ev = deserialize_message(run_end_cdr, M.message_class(
+            'diagnostic_msgs/msg/DiagnosticStatus', 'rclpy'))
+        t, js, sup = self._last
+        if ev.message not in ('duration', 'fall') or t in self._plant_done:
+            return []
+        return [self._plant_tf(t, js, sup)]
+
+    def _decode(self, data):
+        from rclpy.serialization import deserialize_message
+
+        from vla_biped.ros import messages as M
+
+        return deserialize_message(data, M.message_class('sensor_msgs/msg/JointState', 'rclpy'))
+
+    def _plant_tf(self, t, js_data, sup_data):
+        from biped_sim import contact as C
+        from biped_sim import kernel as K
+        from biped_sim.tree import Root
+
+        from .plant_node import BASE, WORLD, TreeInfo
+
+        js, sup = self._decode(js_data), self._decode(sup_data)
+        side, pivot = T.parse_frame(sup.header.frame_id)
+        root = Root(side, pivot)
+        hit = self._trees.get(root)
+        if hit is None:
+            tree = self.model.tree(root)
+            hit = self._trees[root] = (K.pack(tree), TreeInfo.of(tree, 'head_top'), tree.n)
+        kt, info, n = hit
+        q = np.zeros(n)
+        q[info.perm] = info.sgn * np.asarray(js.position, dtype=np.float64)
+        spos = sup.position
+        q[0], q[1] = spos[3], spos[4]
+        W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
+        K._joint_transforms(kt, q, self._ws.R, self._ws.ph)
+        C.world_frames(kt, self._ws, self._WR, self._Wp)
+        pel = point_world(self._WR, self._Wp, info.pelvis, info.pelvis_com, W)
+        self._plant_done.add(t)
+        tf = self.wire.tf([(t, WORLD, BASE, pel, quat_from_matrix(self._WR[info.pelvis]))])
+        return ('/tf', t, self._ser_tf(tf))
+
+    def _rsp_tf(self, t, js_data):
+        js = self._decode(js_data)
+        self._next_rsp = (t // self.period_ns + 1) * self.period_ns if self.period_ns else t + 1
+        if self._index is None or len(self._index) != len(js.name):
+            self._index = {n: i for i, n in enumerate(js.name)}
+        pos = js.position
+        out = []
+        for j in self.moving:
+            i = self._index.get(j['name'])
+            if i is not None:
+                out.append((t, j['parent'], j['child'], j['xyz'],
+                            quat_axis_angle(j['axis'], pos[i])))
+        return ('/tf', t, self._ser_tf(self.wire.tf(out)))
+
+
+def main(args=None):
+    """``ros2 run vla_biped recorder --ros-args -p bag_path:=my_bag``."""
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    raise SystemExit(main())
