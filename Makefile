@@ -23,6 +23,8 @@ $(STAMP): $(BIN)/python requirements.txt requirements-test.txt constraints.txt s
 	$(PIP) install --upgrade pip
 	$(PIP) install -r requirements-test.txt
 	$(PIP) install -e .
+	# compile the kernels into the on-disk cache now, so that the first run does not
+	$(BIN)/biped warmup
 	touch $@
 
 run: venv

@@ -309,6 +309,36 @@ def cmd_run(args) -> int:
     return cmd_walk(args)
 
 
+def _warmup_args(p):
+    pass
+
+
+def warmup(*, cfg) -> float:
+    """Compile (or load from the cache) every kernel a walk, the node graph with its
+    recorder and the camera vision use, by running each for a few sampling periods in a
+    temporary folder.  Returns the wall time [s]."""
+    import tempfile
+
+    from biped_sim.nodes.graph import walk_graph
+    t0 = time.perf_counter()
+    dur = 2 * cfg.sampling_time_ns * 1e-9
+    run_walk(WalkSpec(case=4, duration_s=dur), cfg=cfg)
+    # the camera's first estimate is available one latency after the first frame
+    run_walk(WalkSpec(case=4, duration_s=0.03, vision=VisionSettings(mode="camera")), cfg=cfg)
+    with tempfile.TemporaryDirectory() as d:
+        walk_graph(WalkSpec(case=4, duration_s=dur), cfg=cfg, out_dir=Path(d), handle_signals=False)
+    return time.perf_counter() - t0
+
+
+@command("warmup", "compile the kernels into the on-disk cache (the set-up runs it, so that the first walk "
+         "does not compile)", _warmup_args)
+def cmd_warmup(args) -> int:
+    cfg = load_model(getattr(args, "config", None))
+    wall = warmup(cfg=cfg)
+    print(f"kernels ready in {wall:.1f} s (cache {os.environ.get('NUMBA_CACHE_DIR', '-')})")
+    return 0
+
+
 def _search_args(p):
     p.add_argument("--budget", type=int, default=200, help="number of candidate evaluations (default 200)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")

@@ -147,27 +147,90 @@ def _hybrid(model: Model, quick: bool) -> dict:
             "hybrid_step_ratio": round(h / core, 3)}
 
 
+def _with_integrator(cfg, integrator: str):
+    import dataclasses
+    return dataclasses.replace(cfg, integrator=integrator)
+
+
+def _integrators(cfg) -> list[str]:
+    """The model's integrator first, then RK4 (the baseline) when it is another one."""
+    return [cfg.integrator] + (["rk4"] if cfg.integrator != "rk4" else [])
+
+
+def _suffix(cfg, integrator: str) -> str:
+    return "" if integrator == cfg.integrator else f"_{integrator}"
+
+
 @figure("walk")
 def _walk(model: Model, quick: bool) -> dict:
-    """The closed-loop walk of case 4 (controller at every sampling period) and the
-    five-case sweep on the machine's cores."""
-    import os
+    """The closed-loop walk of case 4 (controller at every sampling period, warm kernels),
+    the five-case sweep with two processes, and the search's evaluations per minute (five
+    cases, 10 s horizon, two processes): for the model's integrator and, measured in the
+    same command beside it, RK4 (keys ending ``_rk4``)."""
     import tempfile
+    from concurrent.futures import ProcessPoolExecutor
     from pathlib import Path
 
     from biped_control.cli import sweep
+    from biped_control.search import _evaluate
     from biped_control.walk import WalkSpec, run_walk
     dur = 5.0 if quick else 30.0
-    run_walk(WalkSpec(case=4, duration_s=0.05), cfg=model.config)  # compile / load the cache
-    s, _ = run_walk(WalkSpec(case=4, duration_s=dur), cfg=model.config)
+    horizon = 2.0 if quick else 10.0
+    out: dict = {"walk_simulated_s": dur, "sweep_duration_s": dur, "search_horizon_s": horizon,
+                 "integrator": model.config.integrator}
+    for integ in _integrators(model.config):
+        cfg = _with_integrator(model.config, integ)
+        sfx = _suffix(model.config, integ)
+        run_walk(WalkSpec(case=4, duration_s=0.05), cfg=cfg)  # compile / load the cache
+        s, _ = run_walk(WalkSpec(case=4, duration_s=dur), cfg=cfg)
+        out[f"walk_real_time_factor{sfx}"] = round(s["real_time_factor"], 3)
+        out[f"walk_fell{sfx}"] = s["fell"]
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "model.yaml"
+            from .model_text import model_yaml
+            path.write_text(model_yaml(cfg))
+            t0 = time.perf_counter()
+            sweep([1, 2, 3, 4, 5], jobs=2, duration_s=dur, config=str(path), out=Path(d) / "sweep", plots_on=False)
+            out[f"sweep_wall_s{sfx}"] = round(time.perf_counter() - t0, 3)
+            n_eval = 2
+            with ProcessPoolExecutor(max_workers=2) as pool:
+                list(pool.map(_evaluate, [(str(path), {}, [4], 0.01)] * 2))   # workers load the kernels
+                t0 = time.perf_counter()
+                list(pool.map(_evaluate, [(str(path), {}, [1, 2, 3, 4, 5], horizon)] * n_eval))
+                out[f"search_evals_per_min{sfx}"] = round(n_eval / (time.perf_counter() - t0) * 60.0, 2)
+    return out
+
+
+def _timed_process(argv: list[str], env: dict) -> float:
+    import subprocess
+    import sys
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "biped_sim", *argv], env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"bench: biped {' '.join(argv)} failed ({r.returncode}): {r.stderr[-2000:]}")
+    return wall
+
+
+@figure("start")
+def _start(model: Model, quick: bool) -> dict:
+    """What a newcomer waits for, each in a new process with its own numba cache folder:
+    ``compile_s``, ``biped warmup`` with an empty cache (what the README's set-up spends
+    compiling); ``cold_start_s``, the first ``biped walk --duration 1`` after it (the
+    cache the set-up filled); ``cold_start_empty_cache_s``, the same walk with an empty
+    cache (no set-up warm-up)."""
+    import os
+    import tempfile
     with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        sweep([1, 2, 3, 4, 5], jobs=os.cpu_count() or 1, duration_s=dur, config=model.config.source
-              if model.config.source != "<memory>" else None, out=Path(d), plots_on=False)
-        sweep_wall = time.perf_counter() - t0
-    return {"walk_real_time_factor": round(s["real_time_factor"], 3),
-            "walk_simulated_s": round(s["simulated_time_s"], 3), "walk_fell": s["fell"],
-            "sweep_wall_s": round(sweep_wall, 3), "sweep_duration_s": dur}
+        cfg_args = [] if model.config.source == "<memory>" else ["--config", model.config.source]
+        walk = [*cfg_args, "walk", "--duration", "1", "--no-plots", "--out", os.path.join(d, "walk")]
+        env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache"))
+        out = {"compile_s": round(_timed_process([*cfg_args, "warmup"], env), 2),
+               "cold_start_s": round(_timed_process(walk, env), 2)}
+        if not quick:
+            env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache_empty"))
+            out["cold_start_empty_cache_s"] = round(_timed_process(walk, env), 2)
+    return out
 
 
 @figure("vision")

@@ -93,6 +93,7 @@ class ModelConfig:
     stabilization_rate: float = 50.0
     airborne_clearance: float = 0.005
     support_model: str = "rooted"
+    integrator: str = "rk4"
     source: str = field(default="<memory>", compare=False)
 
     @property
@@ -197,6 +198,9 @@ _NULLABLE_CHOICES = ("knee_stop", "knee_flexion_stop", *_PAIR_CHOICES)
 #: stays on the floor; a pull is held and reported), "unilateral" ends the run as a flight
 #: when the support's normal force would pull with no other contact (our rule, an option).
 SUPPORT_MODELS = ("rooted", "unilateral")
+#: simulation.integrator: the one-step scheme at the paper's fixed sampling time (the
+#: books of each are its own discrete work; see biped_sim.contact._integrate_rest)
+INTEGRATORS = ("rk4", "semi_implicit_euler", "heun")
 
 REQUIRED_OPEN_CHOICES = (
     "q8_axis", "foot_length", "ankle_offset", "psi_point", "psi_reference",
@@ -305,7 +309,7 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
 
     sim = _mapping("simulation", top["simulation"])
     _keys("simulation", sim, ("fall_head_height", "constraint_stabilization_rate", "airborne_clearance"),
-          optional=("support_model",))
+          optional=("support_model", "integrator"))
     fall_h = _number("simulation.fall_head_height", sim["fall_head_height"], positive=True)
     rate = _number("simulation.constraint_stabilization_rate", sim["constraint_stabilization_rate"], nonneg=True)
     clear = _number("simulation.airborne_clearance", sim["airborne_clearance"], nonneg=True)
@@ -313,6 +317,10 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
     if support_model not in SUPPORT_MODELS:
         raise ConfigError("simulation.support_model",
                           f"expected one of {', '.join(SUPPORT_MODELS)}, got {support_model!r}", support_model)
+    integrator = sim.get("integrator", "rk4")
+    if integrator not in INTEGRATORS:
+        raise ConfigError("simulation.integrator",
+                          f"expected one of {', '.join(INTEGRATORS)}, got {integrator!r}", integrator)
 
     return ModelConfig(
         gravity=gravity, sampling_time_ns=dt, links=MappingProxyType(links),
@@ -327,7 +335,7 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
         slip_damping_kf1=_number("assumptions.slip_damping_kf1", asm["slip_damping_kf1"], nonneg=True),
         open_choices=MappingProxyType(open_choices), support_side=side,
         fall_head_height=fall_h, stabilization_rate=rate, airborne_clearance=clear,
-        support_model=support_model, source=source,
+        support_model=support_model, integrator=integrator, source=source,
     )
 
 

@@ -91,8 +91,8 @@ FS_LEN = 2
 
 Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
-                        "fall_head_z need_airborne clearance stop_k stop_c rooted",
-                 defaults=(False,))   # rooted: the plant always sets it from simulation.support_model
+                        "fall_head_z need_airborne clearance stop_k stop_c rooted integrator",
+                 defaults=(False, 0))  # the plant always sets both from simulation.*
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
                             "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y")
 
@@ -1095,10 +1095,59 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     return False, R_DONE
 
 
+#: simulation.integrator codes (Geo.integrator)
+INT_RK4, INT_EULER, INT_HEUN = 0, 1, 2
+INTEGRATORS = {"rk4": INT_RK4, "semi_implicit_euler": INT_EULER, "heun": INT_HEUN}
+INT_STAGES = {INT_RK4: 4, INT_EULER: 1, INT_HEUN: 2}
+
+
 @nb.njit(**_JIT)
-def _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, qo, vo, pw):
-    """RK4 of length h from (q0, v0) given the first stage; result in (qo, vo), energy in pw."""
+def _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, qo, vo, pw):
+    """One step of length h [s] from (q0, v0) given the first stage (k1 = (q_dot, q_ddot)
+    and its powers p1 at the start state); the result in (qo, vo), the step's energy
+    books (input, viscous, friction, constraint, stop work [J]) in pw.
+
+    The scheme is ``geo.integrator``:
+
+    * RK4 (4 stages): the books are the same quadrature of the stage powers.
+    * Semi-implicit (symplectic) Euler (1 stage): v1 = v0 + h a(q0, v0), q1 = q0 + h v1.
+      Its books are the discrete work of the scheme: the input and viscous work on the
+      step's mean velocity (v0 + v1) / 2 (the velocity whose product with the impulse
+      h M a is the kinetic-energy change, to O(h^2) per step), the contact and stop
+      powers of the start forces.
+    * Heun (2 stages, explicit trapezoid): the trapezoid of the two stage powers.
+    """
     n = q0.shape[0]
+    if geo.integrator == INT_EULER:
+        for i in range(n):
+            vo[i] = v0[i] + h * k1v[i]
+            qo[i] = q0[i] + h * vo[i]
+        pin = 0.0
+        pv = 0.0
+        for i in range(n):
+            vm = 0.5 * (v0[i] + vo[i])
+            pin += tau[i] * vm
+            pv += kt.damping[i] * v0[i] * vo[i]
+        pw[0] = h * pin
+        pw[1] = h * pv
+        for c in range(2, 5):
+            pw[c] = h * p1[c]
+        return True
+    if geo.integrator == INT_HEUN:
+        for i in range(n):
+            qo[i] = q0[i] + h * k1q[i]
+            vo[i] = v0[i] + h * k1v[i]
+        pws = cw.adv[22:26, :5]
+        if not stage(kt, geo, qo, vo, tau, mode, fs, ws, cw, free_buf):
+            return False
+        _stage_powers(kt, vo, tau, cw.forces, pws[1])
+        h2 = 0.5 * h
+        for i in range(n):
+            qo[i] = q0[i] + h2 * (k1q[i] + vo[i])
+            vo[i] = v0[i] + h2 * (k1v[i] + cw.qdd[i])
+        for c in range(5):
+            pw[c] = h2 * (p1[c] + pws[1, c])
+        return True
     for i in range(n):
         kq[0, i] = k1q[i]
         kv[0, i] = k1v[i]
@@ -1345,7 +1394,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 base[c] = g0[c]
                 g0[c] = 0.0
         h = remaining
-        if not _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
+        if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
             return R_SINGULAR, t
         finite = True
         for i in range(n):
@@ -1424,7 +1473,7 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
                 for c in range(5):
                     pw[c] = 0.0
                 break
-            if not _rk4_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, he, ws, cw, free_buf, kq, kv,
+            if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, he, ws, cw, free_buf, kq, kv,
                              q1, v1, pw):
                 return R_SINGULAR, t
             _event_values(kt, geo, q1, v1, mode, fs, ws, cw, gp, gdp, ispos)

@@ -63,6 +63,8 @@ def config_document(cfg: ModelConfig) -> dict:
             "fall_head_height": cfg.fall_head_height,
             "constraint_stabilization_rate": cfg.stabilization_rate,
             "airborne_clearance": cfg.airborne_clearance,
+            "support_model": cfg.support_model,
+            "integrator": cfg.integrator,
         },
     }
 

@@ -170,6 +170,7 @@ def make_geo(model: Model, tree: KinematicTree, stops: list[StopSpec]):
         stop_k=float(cfg.choice("stop_stiffness")) if cfg.choice("stop_model") == "spring" else 0.0,
         stop_c=float(cfg.choice("stop_damping")),
         rooted=cfg.support_model == "rooted",
+        integrator=np.int64(C.INTEGRATORS[cfg.integrator]),
     )
 
 

@@ -156,6 +156,8 @@ simulation:
   fall_head_height: 1.0             # the run ends as a fall when the head top is below this [m]
   constraint_stabilization_rate: 50.0  # Baumgarte rate of the contact/stop rows [1/s]; corrects round-off drift only
   airborne_clearance: 0.005         # the free foot counts as airborne (exchange rule) once both sole points are this high [m]
+  integrator: heun                  # rk4 | heun | semi_implicit_euler: the one-step scheme at the sampling
+                                    # time (docs/model.md, "Integrator"); its energy books are its own discrete work
   support_model: rooted             # rooted: the paper's Eq. 15, the support foot never leaves the floor (a pull
                                     # is held and reported); unilateral: a pulling support with no other contact
                                     # ends the run as `flight` (our rule, an option)
