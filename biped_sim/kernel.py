@@ -12,7 +12,9 @@ over preallocated arrays, so nothing allocates inside a step:
   force the subtree of j exerts on every ancestor joint for q_ddot = e_j;
 * ``forward_dynamics``: solves Eq. 15 for the free coordinates (locked ones, such as
   y1 and q1 in surface contact, keep q_ddot = 0) by Cholesky;
-* ``rk4_step``: the classical Runge-Kutta step, the production integrator.
+* ``rk4_step``: the classical Runge-Kutta step, the production integrator; its tableau
+  (:func:`rk4_stage_state`, :func:`rk4_increment`) is the one the contact step
+  (:mod:`biped_sim.contact.integrate`) integrates with.
 
 All arrays are the tree's (:class:`~biped_sim.tree.KinematicTree`), packed by
 :func:`pack`.  Units: SI, angles in rad.
@@ -29,7 +31,7 @@ import numpy as np
 from .tree import KinematicTree
 
 KTree = namedtuple("KTree", "parent jtype axis p_hat mass com inertia damping gravity")
-Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd k1 k2 k3 k4 qs qds locked")
+Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked")
 
 _JIT = dict(cache=True, fastmath=False, nogil=True)
 
@@ -56,7 +58,7 @@ def workspace(n: int) -> Work:
     return Work(R=z((n, 3, 3)), ph=z((n, 3)), w=z((n, 3)), wd=z((n, 3)), a=z((n, 3)),
                 f=z((n, 3)), nn=z((n, 3)), Ic=z((n, 3, 3)), hc=z((n, 3)), mc=z(n), T=z((3, 3)),
                 M=z((n, n)), ar=z(n), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
-                k1=z((2, n)), k2=z((2, n)), k3=z((2, n)), k4=z((2, n)), qs=z(n), qds=z(n),
+                kq=z((4, n)), kv=z((4, n)), pk=z((4, 2)), qs=z(n), qds=z(n),
                 locked=np.zeros(n, dtype=np.bool_))
 
 
@@ -379,6 +381,23 @@ def bias_k(kt, q, qd, ws):
 
 
 @nb.njit(**_JIT)
+def rk4_stage_state(q0, v0, kq, kv, s, h, qo, vo):
+    """The state (qo, vo) of stage s (1, 2, 3) of a classical RK4 step of length h [s] from
+    (q0, v0): advanced by c_s h (c = 1/2, 1/2, 1) along the slopes of stage s - 1 (kq, kv: (4, n))."""
+    hh = h if s == 3 else 0.5 * h
+    for i in range(q0.shape[0]):
+        qo[i] = q0[i] + hh * kq[s - 1, i]
+        vo[i] = v0[i] + hh * kv[s - 1, i]
+
+
+@nb.njit(**_JIT)
+def rk4_increment(k, i, h):
+    """The RK4 step's increment h/6 (k1 + 2 k2 + 2 k3 + k4) of component i, stage slopes k[s, i]."""
+    h6 = h / 6.0
+    return h6 * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+
+
+@nb.njit(**_JIT)
 def rk4_step(kt, q, qd, tau, free, friction, dt, ws, books):
     """Advance (q, qd) in place by one RK4 step of length dt [s] under constant tau.
 
@@ -390,7 +409,7 @@ def rk4_step(kt, q, qd, tau, free, friction, dt, ws, books):
     positive definite at a stage.
     """
     n = q.shape[0]
-    k1, k2, k3, k4 = ws.k1, ws.k2, ws.k3, ws.k4
+    kq, kv, pk = ws.kq, ws.kv, ws.pk
     qs, qds, acc, locked = ws.qs, ws.qds, ws.qdd, ws.locked
     for i in range(n):
         locked[i] = True
@@ -399,35 +418,23 @@ def rk4_step(kt, q, qd, tau, free, friction, dt, ws, books):
     for i in range(n):
         if locked[i]:
             qd[i] = 0.0
-    ks = (k1, k2, k3, k4)
-    wts = (1.0, 2.0, 2.0, 1.0)
-    e_in = 0.0
-    e_visc = 0.0
     for i in range(n):
         qs[i] = q[i]
         qds[i] = qd[i]
     for s in range(4):
-        # stage s at the state advanced by c_s dt along stage s-1 (c = 0, 1/2, 1/2, 1)
+        if s > 0:
+            rk4_stage_state(q, qd, kq, kv, s, dt, qs, qds)
         if not _accel(kt, qs, qds, tau, free, friction, ws, acc):
             return False
-        p_in, p_visc = _powers(kt, qds, tau, friction)
-        e_in += wts[s] * p_in
-        e_visc += wts[s] * p_visc
-        k = ks[s]
+        pk[s, 0], pk[s, 1] = _powers(kt, qds, tau, friction)
         for i in range(n):
-            k[0, i] = qds[i]
-            k[1, i] = acc[i]
-        if s < 3:
-            h = dt if s == 2 else 0.5 * dt
-            for i in range(n):
-                qs[i] = q[i] + h * k[0, i]
-                qds[i] = qd[i] + h * k[1, i]
-    h6 = dt / 6.0
-    books[0] += h6 * e_in
-    books[1] += h6 * e_visc
+            kq[s, i] = qds[i]
+            kv[s, i] = acc[i]
+    books[0] += rk4_increment(pk, 0, dt)
+    books[1] += rk4_increment(pk, 1, dt)
     for i in range(n):
-        q[i] += h6 * (k1[0, i] + 2.0 * k2[0, i] + 2.0 * k3[0, i] + k4[0, i])
-        qd[i] += h6 * (k1[1, i] + 2.0 * k2[1, i] + 2.0 * k3[1, i] + k4[1, i])
+        q[i] += rk4_increment(kq, i, dt)
+        qd[i] += rk4_increment(kv, i, dt)
     return True
 
 

@@ -1,0 +1,137 @@
+"""Point kinematics of the contact stages: world frames, points, their Jacobian rows,
+velocities and accelerations (world axes, the tree's ground frame at the origin)."""
+
+from __future__ import annotations
+
+import numba as nb
+
+from ..kernel import _JIT
+from .layout import A_AROW, A_VROW, A_ZP, A_ZROW
+
+
+@nb.njit(**_JIT)
+def world_frames(kt, ws, WR, Wp):
+    """World rotation/origin of every body (root frame at the origin), from ws.R, ws.ph."""
+    n = kt.mass.shape[0]
+    for i in range(n):
+        p = kt.parent[i]
+        if p < 0:
+            for r in range(3):
+                for c in range(3):
+                    WR[i, r, c] = ws.R[i, r, c]
+                Wp[i, r] = ws.ph[i, r]
+        else:
+            for r in range(3):
+                acc = 0.0
+                for c in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += WR[p, r, k] * ws.R[i, k, c]
+                    WR[i, r, c] = s
+                    acc += WR[p, r, c] * ws.ph[i, c]
+                Wp[i, r] = Wp[p, r] + acc
+
+
+@nb.njit(**_JIT)
+def point_world(WR, Wp, b, off, out):
+    for r in range(3):
+        out[r] = Wp[b, r] + WR[b, r, 0] * off[0] + WR[b, r, 1] * off[1] + WR[b, r, 2] * off[2]
+
+
+@nb.njit(**_JIT)
+def point_jac_row(kt, WR, Wp, b, off, comp, row):
+    """Row ``comp`` (0 x, 1 y, 2 z) of the world position Jacobian of a point of body b."""
+    n = kt.mass.shape[0]
+    for j in range(n):
+        row[j] = 0.0
+    P0 = Wp[b, 0] + WR[b, 0, 0] * off[0] + WR[b, 0, 1] * off[1] + WR[b, 0, 2] * off[2]
+    P1 = Wp[b, 1] + WR[b, 1, 0] * off[0] + WR[b, 1, 1] * off[1] + WR[b, 1, 2] * off[2]
+    P2 = Wp[b, 2] + WR[b, 2, 0] * off[0] + WR[b, 2, 1] * off[1] + WR[b, 2, 2] * off[2]
+    j = b
+    while j >= 0:
+        p = kt.parent[j]
+        # joint axis in world: parent's world rotation times the axis
+        a0 = kt.axis[j, 0]
+        a1 = kt.axis[j, 1]
+        a2 = kt.axis[j, 2]
+        if p >= 0:
+            w0 = WR[p, 0, 0] * a0 + WR[p, 0, 1] * a1 + WR[p, 0, 2] * a2
+            w1 = WR[p, 1, 0] * a0 + WR[p, 1, 1] * a1 + WR[p, 1, 2] * a2
+            w2 = WR[p, 2, 0] * a0 + WR[p, 2, 1] * a1 + WR[p, 2, 2] * a2
+        else:
+            w0, w1, w2 = a0, a1, a2
+        if kt.jtype[j] == 1:
+            v = (w0, w1, w2)
+            row[j] = v[comp]
+        else:
+            d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
+            c0 = w1 * d2 - w2 * d1
+            c1 = w2 * d0 - w0 * d2
+            c2 = w0 * d1 - w1 * d0
+            v = (c0, c1, c2)
+            row[j] = v[comp]
+        j = p
+
+
+@nb.njit(**_JIT)
+def point_bias_acc(kt, ws, WR, b, off, comp):
+    """Component ``comp`` of J_dot q_dot for a point of body b (world axes), using the
+    qdd = 0 accelerations of the last _bias call (which include +g on the root)."""
+    w0, w1, w2 = ws.w[b, 0], ws.w[b, 1], ws.w[b, 2]
+    d0, d1, d2 = ws.wd[b, 0], ws.wd[b, 1], ws.wd[b, 2]
+    r0, r1, r2 = off[0], off[1], off[2]
+    c0 = w1 * r2 - w2 * r1
+    c1 = w2 * r0 - w0 * r2
+    c2 = w0 * r1 - w1 * r0
+    a0 = ws.a[b, 0] + (d1 * r2 - d2 * r1) + (w1 * c2 - w2 * c1)
+    a1 = ws.a[b, 1] + (d2 * r0 - d0 * r2) + (w2 * c0 - w0 * c2)
+    a2 = ws.a[b, 2] + (d0 * r1 - d1 * r0) + (w0 * c1 - w1 * c0)
+    acc = WR[b, comp, 0] * a0 + WR[b, comp, 1] * a1 + WR[b, comp, 2] * a2
+    if comp == 2:
+        acc -= kt.gravity
+    return acc
+
+
+@nb.njit(**_JIT)
+def _point_vel(kt, cw, b, off, comp, qd):
+    """Component ``comp`` of a body point's world velocity [m/s]; frames in cw."""
+    n = qd.shape[0]
+    row = cw.adv[A_VROW, :n]
+    point_jac_row(kt, cw.WR, cw.Wp, b, off, comp, row)
+    v = 0.0
+    for j in range(n):
+        v += row[j] * qd[j]
+    return v
+
+
+@nb.njit(**_JIT)
+def _point_zv(kt, cw, b, off, qd, rootz, out):
+    """(world z [m], z velocity [m/s], y velocity [m/s]) of a body point; frames in cw."""
+    n = qd.shape[0]
+    P = cw.adv[A_ZP, :3]
+    point_world(cw.WR, cw.Wp, b, off, P)
+    row = cw.adv[A_ZROW, :n]
+    point_jac_row(kt, cw.WR, cw.Wp, b, off, 2, row)
+    vz = 0.0
+    for j in range(n):
+        vz += row[j] * qd[j]
+    point_jac_row(kt, cw.WR, cw.Wp, b, off, 1, row)
+    vy = 0.0
+    for j in range(n):
+        vy += row[j] * qd[j]
+    out[0] = P[2] + rootz
+    out[1] = vz
+    out[2] = vy
+
+
+@nb.njit(**_JIT)
+def _point_acc(kt, geo, ws, cw, body, off, comp, qdd):
+    """Component ``comp`` of a body point's world acceleration [m/s^2] for ``qdd``; frames
+    in cw, the q_ddot = 0 accelerations of the last _bias call in ws."""
+    n = qdd.shape[0]
+    row = cw.adv[A_AROW, :n]
+    point_jac_row(kt, cw.WR, cw.Wp, body, off, comp, row)
+    a = point_bias_acc(kt, ws, cw.WR, body, off, comp)
+    for j in range(n):
+        a += row[j] * qdd[j]
+    return a

@@ -1,0 +1,57 @@
+"""The contact kernel's stage modules (biped_sim/contact/): their imports form the documented
+chain (each module imports only the stages listed before it in the package docstring, so
+there is no cycle), every file stays under the source size limit, and the package exports
+the names the rest of the code reads as ``C.<name>``."""
+
+import ast
+import re
+from pathlib import Path
+
+import biped_sim.contact as C
+
+PKG = Path(C.__file__).parent
+ROOT = PKG.parent.parent
+
+
+def _documented_order():
+    """The stage modules in the order of the package docstring's table."""
+    return re.findall(r"^``(\w+)``\s", C.__doc__, flags=re.M)
+
+
+def _stage_imports(path):
+    """The sibling modules a module imports (``from .x import ...``)."""
+    tree = ast.parse(path.read_text())
+    return {node.module for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module}
+
+
+def test_the_docstring_lists_every_stage_module_once():
+    order = _documented_order()
+    files = sorted(p.stem for p in PKG.glob("*.py") if p.stem != "__init__")
+    assert sorted(order) == files and len(set(order)) == len(order)
+
+
+def test_each_stage_imports_only_the_stages_before_it():
+    order = _documented_order()
+    for i, name in enumerate(order):
+        deps = _stage_imports(PKG / f"{name}.py")
+        later = deps - set(order[:i])
+        assert not later, f"contact/{name}.py imports {sorted(later)}, listed after it (or itself)"
+
+
+def test_stage_files_stay_under_the_size_limit():
+    for p in PKG.glob("*.py"):
+        n = len(p.read_text().splitlines())
+        assert n < 800, f"{p.name}: {n} lines"
+
+
+def test_the_package_exports_what_the_code_reads():
+    used = set()
+    for pkg in ("biped_sim", "biped_control", "biped_vision", "test"):
+        for f in (ROOT / pkg).rglob("*.py"):
+            text = f.read_text()
+            if re.search(r"import contact as C\b", text):
+                used |= set(re.findall(r"\bC\.([A-Za-z_]\w*)", text))
+    assert used, "no user of biped_sim.contact found"
+    missing = sorted(n for n in used if not hasattr(C, n))
+    assert not missing, missing
