@@ -47,8 +47,8 @@ def test_stage_files_stay_under_the_size_limit():
 
 def test_the_package_exports_what_the_code_reads():
     used = set()
-    for pkg in ("biped_sim", "biped_control", "biped_vision", "test"):
-        for f in (ROOT / pkg).rglob("*.py"):
+    for pkg in ("biped_sim", "biped_control", "biped_vision", "vla_biped", "test"):
+        for f in (ROOT / pkg).rglob("*.py"):      # (a folder that is not there yields nothing)
             text = f.read_text()
             if re.search(r"import contact as C\b", text):
                 used |= set(re.findall(r"\bC\.([A-Za-z_]\w*)", text))
