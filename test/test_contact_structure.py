@@ -51,7 +51,8 @@ def test_the_package_exports_what_the_code_reads():
         for f in (ROOT / pkg).rglob("*.py"):      # (a folder that is not there yields nothing)
             text = f.read_text()
             if re.search(r"import contact as C\b", text):
-                used |= set(re.findall(r"\bC\.([A-Za-z_]\w*)", text))
+                used |= {n.attr for n in ast.walk(ast.parse(text))
+                         if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id == "C"}
     assert used, "no user of biped_sim.contact found"
     missing = sorted(n for n in used if not hasattr(C, n))
     assert not missing, missing
