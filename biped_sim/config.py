@@ -193,7 +193,7 @@ def _check_choice(path: str, value, rng, choices) -> None:
 # Open choices whose value is a [low, high] pair rather than a scalar.
 _PAIR_CHOICES = ("ankle_range", "waist_range", "hip_range")
 #: open choices that may be null (off)
-_NULLABLE_CHOICES = ("knee_stop", "knee_flexion_stop", *_PAIR_CHOICES)
+_NULLABLE_CHOICES = ("knee_stop", "knee_flexion_stop", "tiptoe_stop", *_PAIR_CHOICES)
 #: simulation.support_model: "rooted" is the paper's Eq. 15 (the support foot is the root and
 #: stays on the floor; a pull is held and reported), "unilateral" ends the run as a flight
 #: when the support's normal force would pull with no other contact (our rule, an option).
@@ -201,6 +201,12 @@ SUPPORT_MODELS = ("rooted", "unilateral")
 #: simulation.integrator: the one-step scheme at the paper's fixed sampling time (the
 #: books of each are its own discrete work; see biped_sim.contact._integrate_rest)
 INTEGRATORS = ("rk4", "semi_implicit_euler", "heun")
+
+#: open choices added after model files (and bags carrying them) were written: absent means
+#: this entry, which is the paper's model (the choice off)
+OPTIONAL_OPEN_CHOICES = {
+    "tiptoe_stop": {"value": None, "range": [0.2, 2.5]},
+}
 
 REQUIRED_OPEN_CHOICES = (
     "q8_axis", "foot_length", "ankle_offset", "psi_point", "psi_reference",
@@ -298,8 +304,10 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
                                "upper_body_box", "head_radius", "slip_damping_kf1"))
 
     oc_d = _mapping("open_choices", top["open_choices"])
-    _keys("open_choices", oc_d, REQUIRED_OPEN_CHOICES)
-    open_choices = {k: _open_choice(f"open_choices.{k}", oc_d[k]) for k in REQUIRED_OPEN_CHOICES}
+    _keys("open_choices", oc_d, REQUIRED_OPEN_CHOICES, tuple(OPTIONAL_OPEN_CHOICES))
+    oc_d = {**OPTIONAL_OPEN_CHOICES, **oc_d}
+    open_choices = {k: _open_choice(f"open_choices.{k}", oc_d[k])
+                    for k in (*REQUIRED_OPEN_CHOICES, *OPTIONAL_OPEN_CHOICES)}
 
     ini = _mapping("initial_state", top["initial_state"])
     _keys("initial_state", ini, ("support_side",))

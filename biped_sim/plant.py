@@ -133,6 +133,12 @@ def stop_specs(cfg) -> list[StopSpec]:
     kf = cfg.choice("knee_flexion_stop")
     if kf is not None:
         out += [StopSpec("left_knee", float(kf), False), StopSpec("right_knee", float(kf), False)]
+    tt = cfg.choice("tiptoe_stop")
+    if tt is not None:
+        # the support foot's rotation about its toe (or heel) from flat, the tree's "pivot"
+        # coordinate; it only ever turns one way from flat (the other sole point would enter
+        # the floor), so one symmetric pair serves the toe and the heel pivot alike
+        out += [StopSpec("pivot", -float(tt), False), StopSpec("pivot", float(tt), True)]
     hr = cfg.choice("hip_range")
     if hr is not None:
         for side in ("left", "right"):

@@ -110,6 +110,9 @@ open_choices:
   knee_flexion_stop:                # knee flexion limit [rad] (flexion is negative: knee >= limit); null = off
     value: null
     range: [-2.6, -0.8]             # human knee flexion reaches about 2.3-2.5 rad
+  tiptoe_stop:                      # support foot's rotation about its toe or heel from flat [rad]; null = off
+    value: null
+    range: [0.2, 2.5]               # a human toe-off ends near 1.0-1.2 rad (toe joint extension)
   hip_range:                        # hip range [extension, flexion] rad (thigh forward is +); null = off
     value: null
     range: [-0.6, 2.2]              # human: about -0.5 (extension) to 2.1 rad (flexion)

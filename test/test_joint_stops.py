@@ -78,3 +78,42 @@ def test_spring_stop_gives_by_torque_over_stiffness(name, value, joint, limit, s
     assert sign * (_extreme(free, sign) - limit) > 2 * bound
     assert 0.0 < over < bound
     assert abs(p.energy_residual()) < 1e-3 * max(abs(p.books.input), 1.0)
+
+
+def _tiptoe_run(limit, sign):
+    """A constant torque at the support ankle rocks the support foot onto its toe (sign +1)
+    or its heel (-1); recorded while the left foot is still the support."""
+    vals = dict(OFF, **POSTURE, stop_model="constraint", tiptoe_stop=limit)
+    p = Plant(model_from_config(with_choices(load().config, **vals)))
+    pivot = []
+    for _ in range(STEPS):
+        tau = np.zeros(18)
+        tau[2] = sign * 150.0
+        p.step(tau=tau)
+        if p.root.side != "left" or p.fallen is not None:
+            break
+        pivot.append(p.q[1])
+    return p, np.abs(pivot)
+
+
+@pytest.mark.parametrize("sign", [1, -1], ids=["toe", "heel"])
+def test_tiptoe_stop_holds_the_support_foot(sign):
+    limit = 0.2
+    _, free = _tiptoe_run(None, sign)
+    assert free.max() > limit + 0.05, "without the stop the foot must rock past the limit"
+    p, held = _tiptoe_run(limit, sign)
+    assert held.max() <= limit + 1e-6
+    assert any(e.kind == "stop_hit" for e in p.events)
+    assert abs(p.energy_residual()) < 1e-3 * max(abs(p.books.input), 1.0)
+
+
+def test_tiptoe_stop_is_off_in_model_files_without_it(tmp_path):
+    import yaml
+    from biped_sim.config import DEFAULT_MODEL_PATH, load_model
+    data = yaml.safe_load(DEFAULT_MODEL_PATH.read_text())
+    del data["open_choices"]["tiptoe_stop"]
+    path = tmp_path / "old_model.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    cfg = load_model(str(path))
+    assert cfg.choice("tiptoe_stop") is None
+    assert cfg.open_choices["tiptoe_stop"].range == (0.2, 2.5)
