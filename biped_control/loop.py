@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -32,19 +33,61 @@ from .core import ControllerCore
 from .params import ControlParams
 
 
+class ControlInputs(NamedTuple):
+    """The controller's constants through one chunk (a re-rooting or a camera update hands
+    the step back before any of them changes)."""
+    ctl: np.ndarray             # (4,) psi's reference slide: [t2 [s], W_start (3) [m]] (ControllerCore)
+    p: np.ndarray               # (P_LEN,) float64 the packed gains (compiled.pack_params)
+    iv: np.ndarray              # (I_LEN,) int64 the packed signs and the reference kind
+    W_p_root: np.ndarray        # (3,) [m] world position of the tree's root (the support's ground frame)
+    head_body: np.int64         # the body of psi's head point (tree order)
+    head_off: np.ndarray        # (3,) [m] the head point in that body's frame
+    ref_off: np.ndarray         # (3,) [m] psi's reference point on the support foot, in body 1's frame
+    support_right: bool         # the support foot is the right one
+
+
+class VisionInputs(NamedTuple):
+    """How the controller sees the head (ControllerCore.sync_feedback)."""
+    vmode: np.int64             # 0 ideal vision (the true head point); 1, 2 the camera estimate
+    vW: np.ndarray              # (3,) [m] the dead-reckoned support point (camera)
+    vc: np.ndarray              # (3,) [m] the head point or its correction (camera)
+    qc: np.ndarray              # (n,) scratch: the controller's coordinates (camera)
+
+
+class ControlFrames(NamedTuple):
+    """The controller's scratch (ControllerCore): world frames of its coordinates, one row."""
+    WR: np.ndarray              # (n, 3, 3) body rotations in the world frame
+    Wp: np.ndarray              # (n, 3) [m] body origins relative to the root
+    row: np.ndarray             # (n,) scratch row
+
+
+class ChunkOutputs(NamedTuple):
+    """What a chunk leaves: its events, its log rows and the last period's torque."""
+    ev_all: np.ndarray          # (cap, 3) int64 rows (t_ns, kind ``C.EV_*``, arg) of the chunk's events
+    ev_all_n: np.ndarray        # (1,) int64 their count (the caller resets it)
+    log: np.ndarray             # (cap, L_LEN) the log rows (biped_sim.log)
+    log_n: np.ndarray           # (1,) int64 rows written
+    tau: np.ndarray             # (n,) [N m] the torque of the last period (to finish a stopped step)
+
+
 @nb.njit(**_JIT)
-def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_off, ref_off, support_right,
-              t0_ns, dt_ns, n_steps, ws, cw, fb, books, ev, evn, forces, ev_all, ev_all_n, log, log_n, tau,
-              WR, Wp, row, vmode, vW, vc, qc):
-    """Up to ``n_steps`` closed-loop steps from ``t0_ns``.  ``ctl`` = [t2 [s], W_start (3)].
-    ``vmode`` 0: ideal vision (the true head point); 1, 2: the camera estimate as
-    ``combined_torque_est_k`` takes it (``vW`` the dead-reckoned support point, ``vc`` the
-    head point or correction, ``qc`` (n,) scratch for the controller's coordinates).
+def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
+    """Up to ``n_steps`` closed-loop steps of the hybrid state ``hs`` (``C.HybridState``,
+    with the scratch ``sc``, ``C.Scratch``) from ``t0_ns``, under the controller's
+    :class:`ControlInputs` ``ci``, :class:`VisionInputs` ``vi`` (``vmode`` 0: ideal vision;
+    1, 2: the camera estimate as ``combined_torque_est_k`` takes it) and
+    :class:`ControlFrames` ``fr``, into :class:`ChunkOutputs` ``out``.
 
     Returns (code, k, used): k complete steps done; if code != R_DONE, step k was
     stopped by the plant after ``used`` seconds and must be finished by the caller with
-    the torque left in ``tau``.
+    the torque left in ``out.tau``.
     """
+    q, qd, mode = hs.q, hs.qd, hs.mode
+    ws, ev, evn = sc.ws, sc.ev, sc.evn
+    ctl, p, iv, W_p_root, head_body, head_off, ref_off, support_right = ci
+    vmode, vW, vc, qc = vi
+    WR, Wp, row = fr
+    ev_all, ev_all_n, log, log_n, tau = out
     n = q.shape[0]
     dt = dt_ns * 1e-9
     W_start = ctl[1:4]
@@ -68,7 +111,7 @@ def run_chunk(kt, geo, q, qd, mode, fs, W_p_root, ctl, p, iv, head_body, head_of
         # log the state at the start of the period (frames are current from the controller)
         log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n)
         evn[0] = 0
-        code, used = C.advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, fb, books, ev, evn, forces)
+        code, used = C.advance(kt, geo, hs, tau, dt, sc)
         for e in range(evn[0]):
             m = ev_all_n[0]
             if m < ev_all.shape[0]:
@@ -211,19 +254,21 @@ class ClosedLoop:
                                   ref_off=self.ref_off, record_head=False).copy()
                 if self.vision is not None:
                     self._true_frames()
-                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root,
+                log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().hs.mode, pl.W_p_root,
                          np.int64(self.head_body), self.head_off, pl.root.side == "right", np.int64(pl.t_ns), core.WR,
                          core.Wp, self.log, self._log_n)
                 pl.step(tau=tau)
                 self._refresh_tree()
             else:
-                b, core = pl.kernel_buffers(), self.core
-                code, k, used = run_chunk(
-                    pl.kt, pl.geo, pl.q, pl.qd, b.mode, b.fs, pl.W_p_root, core.ctl, core.p, core.iv,
-                    np.int64(self.head_body), self.head_off, self.ref_off, pl.root.side == "right",
-                    np.int64(pl.t_ns), np.int64(pl.dt_ns), np.int64(n), pl.ws, pl.cw, b.free_buf, b.books,
-                    b.ev, b.evn, b.forces, self._ev_all, self._ev_all_n, self.log, self._log_n, core.tau,
-                    core.WR, core.Wp, core.row, core.vmode, core.vW, core.vc, core.qc)
+                core = self.core
+                hs, sc = pl.kernel_buffers()
+                ci = ControlInputs(core.ctl, core.p, core.iv, pl.W_p_root, np.int64(self.head_body), self.head_off,
+                                   self.ref_off, pl.root.side == "right")
+                vi = VisionInputs(core.vmode, core.vW, core.vc, core.qc)
+                fr = ControlFrames(core.WR, core.Wp, core.row)
+                out = ChunkOutputs(self._ev_all, self._ev_all_n, self.log, self._log_n, core.tau)
+                code, k, used = run_chunk(pl.kt, pl.geo, hs, sc, ci, vi, fr, out, np.int64(pl.t_ns),
+                                          np.int64(pl.dt_ns), np.int64(n))
                 pl.absorb_steps(n_steps=int(k), events=self._ev_all[: int(self._ev_all_n[0])], code=int(code),
                                 used=float(used), tau=core.tau.copy())
                 self._ev_all_n[0] = 0

@@ -47,21 +47,14 @@ class Event:
     detail: str = ""
 
 
-class StepBuffers(NamedTuple):
-    """The arrays the compiled hybrid step (``contact.advance``) reads and updates in place,
-    in the order it takes them: the contact mode (``C.M_*`` slots), the floor state
-    (``C.FS_*``: anchor [m], root height [m]), the free-mode scratch, the energy books
-    (``C.B_*`` [J]), the event buffer (rows kind, arg, time into the call [s]) and its
-    count, the start-of-step contact forces (``C.F_*`` [N]).  Owned by the :class:`Plant`;
-    a compiled loop that steps it (``biped_control.loop.run_chunk``) hands the result back
-    with :meth:`Plant.absorb_steps`."""
-    mode: np.ndarray
-    fs: np.ndarray
-    free_buf: np.ndarray
-    books: np.ndarray
-    ev: np.ndarray
-    evn: np.ndarray
-    forces: np.ndarray
+class StepRecords(NamedTuple):
+    """The records the compiled hybrid step ``contact.advance(kt, geo, hs, tau, dt, sc)``
+    advances and writes (:class:`~biped_sim.contact.HybridState`,
+    :class:`~biped_sim.contact.Scratch`).  Owned by the :class:`Plant`; a compiled loop that
+    steps it (``biped_control.loop.run_chunk``) hands the result back with
+    :meth:`Plant.absorb_steps`."""
+    hs: C.HybridState
+    sc: C.Scratch
 
 
 @dataclass(frozen=True)
@@ -230,27 +223,25 @@ class Plant:
         self.t_ns = 0
         self.events: list[Event] = []
         self.books = EnergyBooks()
-        self._books = np.zeros(C.B_LEN)
         self.fallen: FallInfo | None = None
         self.steps = 0
         self.exchange_times_ns: list[int] = []
         self.support_positions: list[float] = []
         self.min_step_ns = int(round(float(cfg.choice("min_step_time")) * 1e9))
-        self._mode = np.zeros(C.MODE_LEN, dtype=np.int64)
-        self._fs = np.zeros(C.FS_LEN)
-        self._ev = np.zeros((C.EVBUF, 3))
-        self._evn = np.zeros(1, dtype=np.int64)
-        self._forces = np.zeros(C.F_LEN)
-        self._free_buf = np.zeros(18, dtype=np.int64)
+        # the hybrid state and the step's scratch (contact.state): mode, fs, books and the
+        # scratch's buffers are the same arrays for the plant's whole life; q, qd and the
+        # workspaces are replaced by _set_root
+        self._hs = C.HybridState(q=None, qd=None, mode=np.zeros(C.MODE_LEN, dtype=np.int64), fs=np.zeros(C.FS_LEN),
+                                 books=np.zeros(C.B_LEN))
+        self._sc = C.scratch(18)
+        self.modes = C.Modes(self._hs.mode)   # the contact mode by name
         self._pending_exchange = False
-        self._buffers = StepBuffers(self._mode, self._fs, self._free_buf, self._books, self._ev, self._evn,
-                                    self._forces)
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
         self._set_root(root, q, qd, W_p_root)
         # the airborne rule counts from the start too: the free foot must first clear the floor
         f = other(root.side)
-        self._mode[C.M_AIRBORNE] = int(min(self.point(f"{f}_toe")[2], self.point(f"{f}_heel")[2])
-                                       > self.model.config.airborne_clearance)
+        self.modes.airborne = int(min(self.point(f"{f}_toe")[2], self.point(f"{f}_heel")[2])
+                                  > self.model.config.airborne_clearance)
         self.support_positions.append(self._support_y())
         self.E_Q0 = self.mechanical_energy()
         self._last_finite = (self.q.copy(), self.qd.copy())
@@ -260,13 +251,12 @@ class Plant:
         self.root = root
         self.tree = self.model.tree(root)
         self.kt = K.pack(self.tree)
-        self.ws = K.workspace(self.tree.n)
-        self.cw = C.cworkspace(self.tree.n)
+        self._sc = self._sc._replace(ws=K.workspace(self.tree.n), cw=C.cworkspace(self.tree.n))
         self.geo = make_geo(self.model, self.tree, self.stops)
         self.q = np.ascontiguousarray(q, dtype=float).copy()
         self.qd = np.ascontiguousarray(qd, dtype=float).copy()
         self.W_p_root = np.array(W_p_root, dtype=float)
-        self._fs[C.FS_ROOTZ] = self.W_p_root[2]
+        self._hs.fs[C.FS_ROOTZ] = self.W_p_root[2]
         # active stops: by tree index, from the anatomical identity
         self._stop_index = {(st.joint, st.upper): k for k, st in enumerate(self.stops)}
 
@@ -278,10 +268,30 @@ class Plant:
     def t(self) -> float:
         return self.t_ns * 1e-9
 
-    def kernel_buffers(self) -> StepBuffers:
-        """The compiled step's in/out arrays (see :class:`StepBuffers`), for compiled code
-        that steps or logs this plant; the same arrays for the plant's whole life."""
-        return self._buffers
+    @property
+    def q(self) -> np.ndarray:
+        """Generalised coordinates (n,) in the current tree's order (``HybridState.q``)."""
+        return self._hs.q
+
+    @q.setter
+    def q(self, value: np.ndarray) -> None:
+        self._hs = self._hs._replace(q=value)
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Their rates (n,) (``HybridState.qd``)."""
+        return self._hs.qd
+
+    @qd.setter
+    def qd(self, value: np.ndarray) -> None:
+        self._hs = self._hs._replace(qd=value)
+
+    def kernel_buffers(self) -> StepRecords:
+        """The compiled step's records (see :class:`StepRecords`), for compiled code that
+        steps or logs this plant.  A re-rooting replaces q, qd and the workspaces (the
+        other arrays are the plant's for its whole life): fetch them again after a step
+        was handed back."""
+        return StepRecords(self._hs, self._sc)
 
     @property
     def pending_exchange(self) -> bool:
@@ -292,28 +302,25 @@ class Plant:
     @property
     def free_floating(self) -> bool:
         """True when the free foot touches nothing (no toe, no heel contact)."""
-        return self._mode[C.M_CT] == 0 and self._mode[C.M_CH] == 0
+        return not self.modes.free_contact
 
     def mode_key(self) -> tuple:
         """A hashable key that changes whenever the contact mode or the pivot does."""
-        return self._mode.tobytes(), self.root.pivot
+        return self._hs.mode.tobytes(), self.root.pivot
 
     def gait_mode(self) -> GaitMode:
-        m = self._mode
-        if m[C.M_Q1] == 0:
-            sc = "flat"
-        else:
-            sc = self.root.pivot
-        ss = "slip" if m[C.M_Y1] == 1 else "stick"
-        ct, ch = m[C.M_CT] == 1, m[C.M_CH] == 1
+        m = self.modes
+        sc = self.root.pivot if m.support_point else "flat"
+        ss = "slip" if m.support_slipping == 1 else "stick"
+        ct, ch = m.free_toe == 1, m.free_heel == 1
         fc = "flat" if ct and ch else "toe" if ct else "heel" if ch else "air"
-        fsl = "none" if fc == "air" else ("slip" if m[C.M_FT] == C.SLIP else "stick")
+        fsl = "none" if fc == "air" else ("slip" if m.free_tangential == C.SLIP else "stick")
         return GaitMode(self.root.side, sc, ss, fc, fsl)
 
     def contact_forces(self) -> dict:
         """Forces at the start of the last step [N]: support normal/tangential, its heel/toe
         split, the free foot's toe/heel normal and tangential forces (ground on the robot)."""
-        F = self._forces
+        F = self._sc.forces_out
         return {"support_normal": F[C.F_NSUP], "support_tangential": F[C.F_FSUP],
                 "support_heel_normal": F[C.F_NHEEL], "support_toe_normal": F[C.F_NTOE],
                 "free_toe_normal": F[C.F_LN], "free_heel_normal": F[C.F_LN + 1],
@@ -340,10 +347,8 @@ class Plant:
         """Advance one sampling period under the generalised torques ``tau`` (n,) in the
         current tree's order (tau[0] = tau[1] = 0: the slip and pivot joints are passive)."""
         tau = self._check_tau(tau)
-        self._evn[0] = 0
-        code, used = C.advance(self.kt, self.geo, self.q, self.qd, tau, self._mode, self._fs,
-                               self.dt_ns * 1e-9, self.ws, self.cw, self._free_buf, self._books, self._ev,
-                               self._evn, self._forces)
+        self._sc.evn[0] = 0
+        code, used = C.advance(self.kt, self.geo, self._hs, tau, self.dt_ns * 1e-9, self._sc)
         self._collect_events(self.t_ns, 0.0)
         self.finish_step(code=code, used=used, tau=tau)
 
@@ -379,7 +384,7 @@ class Plant:
             elif code == C.R_REPIVOT:
                 self._repivot(t_now)
             elif code == C.R_SUP_LIFTOFF:      # unilateral support model only
-                if self._mode[C.M_CT] or self._mode[C.M_CH]:
+                if self.modes.free_contact:
                     self._exchange(t_now, reason="support lift-off")
                 else:
                     self._fall(t_now, "flight: the support foot left the floor with no other contact")
@@ -401,15 +406,13 @@ class Plant:
                 break
             if remaining <= 1e-15:
                 break
-            self._evn[0] = 0
-            code, used = C.advance(self.kt, self.geo, self.q, self.qd, tau, self._mode, self._fs, remaining,
-                                   self.ws, self.cw, self._free_buf, self._books, self._ev, self._evn,
-                                   self._forces)
+            self._sc.evn[0] = 0
+            code, used = C.advance(self.kt, self.geo, self._hs, tau, remaining, self._sc)
             self._collect_events(t0_ns, elapsed)
             elapsed += used
         self.t_ns = t0_ns + self.dt_ns
         self._sync_books()
-        if not self._mode[C.M_CT] and not self._mode[C.M_CH]:
+        if not self.modes.free_contact:
             self._pending_exchange = False
         self._last_finite = (self.q.copy(), self.qd.copy())
 
@@ -436,14 +439,15 @@ class Plant:
         return f"link {self.tree.body_names[low]} touched the floor"
 
     def _sync_books(self):
-        b = self._books
+        b = self._hs.books
         self.books = EnergyBooks(input=b[C.B_INPUT], viscous=b[C.B_VISC], friction=b[C.B_FRIC],
                                  impact=b[C.B_IMPACT], stop_impact=b[C.B_STOPIMP],
                                  constraint_work=b[C.B_CON], stop_work=b[C.B_STOP])
 
     def _collect_events(self, t0_ns: int, elapsed: float):
-        for i in range(int(self._evn[0])):
-            kind, arg, t = int(self._ev[i, 0]), int(self._ev[i, 1]), self._ev[i, 2]
+        ev = self._sc.ev
+        for i in range(int(self._sc.evn[0])):
+            kind, arg, t = int(ev[i, 0]), int(ev[i, 1]), ev[i, 2]
             self.events.append(self._decode_event(t0_ns + int(round((elapsed + t) * 1e9)), kind, arg))
 
     def record_events(self, rows: np.ndarray) -> None:
@@ -489,7 +493,7 @@ class Plant:
 
     @property
     def support_pull(self) -> SupportPull:
-        b = self._books
+        b = self._hs.books
         return SupportPull(time_s=float(b[C.B_PULLT]), impulse_ns=float(b[C.B_PULLI]),
                            min_force_n=float(b[C.B_PULLMIN]),
                            episodes=sum(1 for e in self.events if e.kind == "support_pull"))
@@ -529,42 +533,43 @@ class Plant:
         """The contacting foot becomes the support foot (re-rooting at it)."""
         if self.on_exchange is not None:
             self.on_exchange(self, t_ns)
-        m = self._mode.copy()
-        ct, ch = m[C.M_CT] == 1, m[C.M_CH] == 1
+        old = C.Modes(self._hs.mode.copy())
+        ct, ch = old.free_toe == 1, old.free_heel == 1
         new_side = other(self.root.side)
         pivot = "heel" if (ch and not ct) else "toe"
-        old_flat = m[C.M_Q1] == 0
+        old_flat = old.support_point == 0
         old_pivot = self.root.pivot
-        old_slip, old_ss = m[C.M_Y1], m[C.M_SS]
+        old_slip, old_ss = old.support_slipping, old.support_slip_sign
         new_tree = self.model.tree(Root(new_side, pivot))
         rr = reroot(self.tree, new_tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
-        stops_active = {k: m[C.M_STOP + k] for k in range(len(self.stops))}
+        stops_active = {k: old.stop(k) for k in range(len(self.stops))}
         self._set_root(Root(new_side, pivot), rr.q, rr.qd, rr.W_p_root)
-        nm = np.zeros(C.MODE_LEN, dtype=np.int64)
-        nm[C.M_Q1] = 0 if (ct and ch) else 1
-        nm[C.M_Y1] = 1 if m[C.M_FT] == C.SLIP else 0
-        nm[C.M_SS] = m[C.M_FS] if m[C.M_FT] == C.SLIP else 0
+        nm = C.Modes(np.zeros(C.MODE_LEN, dtype=np.int64))
+        free_slipped = old.free_tangential == C.SLIP
+        nm.support_point = 0 if (ct and ch) else 1
+        nm.support_slipping = 1 if free_slipped else 0
+        nm.support_slip_sign = old.free_slip_sign if free_slipped else 0
         if reason == "support lift-off":
             # the old support just left the floor; like any free foot it must clear the
             # floor before it can become the support again (the airborne rule)
-            nm[C.M_CT] = nm[C.M_CH] = 0
-            nm[C.M_AIRBORNE] = 0
-            nm[C.M_JUSTLEFT] = 1
+            nm.free_toe = nm.free_heel = 0
+            nm.airborne = 0
+            nm.just_left = 1
         else:
-            nm[C.M_CT] = 1 if (old_flat or old_pivot == "toe") else 0
-            nm[C.M_CH] = 1 if (old_flat or old_pivot == "heel") else 0
-            nm[C.M_FT] = C.SLIP if old_slip else C.STICK
-            nm[C.M_FS] = old_ss if old_slip else 0
-            nm[C.M_AP] = 0 if nm[C.M_CT] else 1
-            nm[C.M_AIRBORNE] = 0
+            nm.free_toe = 1 if (old_flat or old_pivot == "toe") else 0
+            nm.free_heel = 1 if (old_flat or old_pivot == "heel") else 0
+            nm.free_tangential = C.SLIP if old_slip else C.STICK
+            nm.free_slip_sign = old_ss if old_slip else 0
+            nm.stick_point = 0 if nm.free_toe else 1
+            nm.airborne = 0
         for k, act in stops_active.items():
-            nm[C.M_STOP + k] = act
-        self._mode[:] = nm
-        if nm[C.M_FT] == C.STICK and (nm[C.M_CT] or nm[C.M_CH]):
-            pt = "toe" if nm[C.M_AP] == 0 else "heel"
+            nm.set_stop(k, act)
+        self._hs.mode[:] = nm.a
+        if nm.free_tangential == C.STICK and nm.free_contact:
+            pt = "toe" if nm.stick_point == 0 else "heel"
             # anchor in the new tree's ground frame
-            self._fs[C.FS_ANCHOR] = float(point_position(self.tree, q=self.q, point=f"{other(new_side)}_{pt}",
-                                                         W_p_root=np.zeros(3))[1])
+            self._hs.fs[C.FS_ANCHOR] = float(point_position(self.tree, q=self.q, point=f"{other(new_side)}_{pt}",
+                                                            W_p_root=np.zeros(3))[1])
         self._pending_exchange = False
         self.steps += 1
         self.exchange_times_ns.append(t_ns)
@@ -574,13 +579,14 @@ class Plant:
 
     def _repivot(self, t_ns: int):
         """The flat support foot rocks onto its other sole point: same foot, other pivot, q1 free."""
-        m = self._mode.copy()
+        hs = self._hs
+        m = hs.mode.copy()
         pivot = "heel" if self.root.pivot == "toe" else "toe"
         new_tree = self.model.tree(Root(self.root.side, pivot))
         rr = reroot(self.tree, new_tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
-        anchor_world = self._fs[C.FS_ANCHOR] + self.W_p_root[1]
+        anchor_world = hs.fs[C.FS_ANCHOR] + self.W_p_root[1]
         self._set_root(Root(self.root.side, pivot), rr.q, rr.qd, rr.W_p_root)
-        self._mode[:] = m
-        self._mode[C.M_Q1] = 1
-        self._fs[C.FS_ANCHOR] = anchor_world - self.W_p_root[1]
+        hs.mode[:] = m
+        self.modes.support_point = 1
+        hs.fs[C.FS_ANCHOR] = anchor_world - self.W_p_root[1]
         self.events.append(Event(t_ns, "repivot", self.root.side, pivot))

@@ -47,24 +47,23 @@ class KernelRun:
 
     def __init__(self, tree, geo, mode):
         self.tree, self.geo = tree, geo
-        self.kt, self.ws = K.pack(tree), K.workspace(tree.n)
-        self.cw = C.cworkspace(tree.n)
+        self.kt = K.pack(tree)
+        self.sc = C.scratch(tree.n)
         self.mode = np.zeros(C.MODE_LEN, dtype=np.int64)
         for k, v in mode.items():
             self.mode[k] = v
         self.fs = np.zeros(C.FS_LEN)
         self.books = np.zeros(C.B_LEN)
-        self.forces = np.zeros(C.F_LEN)
-        self.free_buf = np.zeros(tree.n, dtype=np.int64)
-        self.ev = np.zeros((C.EVBUF, 3))
-        self.evn = np.zeros(1, dtype=np.int64)
+        self.forces = self.sc.forces_out
         self.events = []
 
     def step(self, q, qd, tau, dt=2e-4):
-        self.evn[0] = 0
-        code, used = C.advance(self.kt, self.geo, q, qd, np.asarray(tau, dtype=float), self.mode, self.fs, dt,
-                               self.ws, self.cw, self.free_buf, self.books, self.ev, self.evn, self.forces)
-        self.events += [(C.EVENT_NAMES[int(self.ev[i, 0])], self.ev[i, 2]) for i in range(self.evn[0])]
+        """One call of contact.advance on the state (q, qd) the test owns (advanced in place)."""
+        sc = self.sc
+        sc.evn[0] = 0
+        hs = C.HybridState(q=q, qd=qd, mode=self.mode, fs=self.fs, books=self.books)
+        code, used = C.advance(self.kt, self.geo, hs, np.asarray(tau, dtype=float), dt, sc)
+        self.events += [(C.EVENT_NAMES[int(sc.ev[i, 0])], sc.ev[i, 2]) for i in range(sc.evn[0])]
         return code, used
 
 

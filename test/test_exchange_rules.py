@@ -18,9 +18,9 @@ def _walk(duration_s, case=4, **choices):
     seen = []
 
     def on_exchange(plant, t_ns, _inner=loop._on_exchange):
-        m = plant._mode
-        seen.append({"t_ns": t_ns, "airborne": int(m[C.M_AIRBORNE]), "contact": (int(m[C.M_CT]), int(m[C.M_CH])),
-                     "slip": int(m[C.M_FT])})
+        m = plant.modes
+        seen.append({"t_ns": t_ns, "airborne": m.airborne, "contact": (m.free_toe, m.free_heel),
+                     "slip": m.free_tangential})
         _inner(plant, t_ns)
 
     loop.plant.on_exchange = on_exchange

@@ -107,8 +107,8 @@ def test_a_slipping_support_that_pulls_sticks():
     _yank(p, steps=10)
     assert p.gait_mode().support_slip == "stick" and p.contact_forces()["support_normal"] < 0.0
     n_ev, t0 = len(p.events), p.t_ns
-    p._mode[C.M_Y1] = 1
-    p._mode[C.M_SS] = 1
+    p.modes.support_slipping = 1
+    p.modes.support_slip_sign = 1
     p.qd[0] = 0.05
     E_before = p.mechanical_energy()
     tau = np.zeros(18)

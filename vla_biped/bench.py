@@ -117,11 +117,11 @@ def hybrid_step_us(model: Model, *, n_steps: int = 5000, repeats: int = 3) -> di
     import numba as nb
 
     @nb.njit(cache=False)
-    def loop(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, fb, books, ev, evn, forces, n):
+    def loop(kt, geo, hs, tau, dt, sc, n):
         done = 0
         for _ in range(n):
-            evn[0] = 0
-            code, used = C.advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, fb, books, ev, evn, forces)
+            sc.evn[0] = 0
+            code, used = C.advance(kt, geo, hs, tau, dt, sc)
             if code != C.R_DONE:
                 break
             done += 1
@@ -130,9 +130,8 @@ def hybrid_step_us(model: Model, *, n_steps: int = 5000, repeats: int = 3) -> di
     def once():
         p = Plant(model)
         tau = np.zeros(18)
-        b = p.kernel_buffers()
-        args = (p.kt, p.geo, p.q, p.qd, tau, b.mode, b.fs, 2e-4, p.ws, p.cw, b.free_buf, b.books, b.ev, b.evn,
-                b.forces)
+        hs, sc = p.kernel_buffers()
+        args = (p.kt, p.geo, hs, tau, 2e-4, sc)
         t0 = time.perf_counter()
         done = loop(*args, n_steps)
         return (time.perf_counter() - t0) / max(done, 1) * 1e6

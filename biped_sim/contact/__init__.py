@@ -22,12 +22,14 @@ row carries its friction, whose cone is checked against the sum of its normal fo
 Everything here is compiled and allocation-free; :mod:`biped_sim.plant` drives it
 and owns the decisions that change the tree (support exchange).  One interval of
 :func:`advance` is the pipeline of the stage modules, each depending only on those
-before it:
+before it, ``advance(kt, geo, hs, tau, dt, sc)`` taking the hybrid state and the scratch as
+the records of :mod:`.state`:
 
 =================  ====================================================================
 module             stage
 =================  ====================================================================
 ``layout``         the slots of the mode/forces/books/event arrays, ``Geo``, the scratch
+``state``          the step's records: ``HybridState`` (advanced), ``Scratch`` (written)
 ``frames``         kinematics: world frames, points, Jacobian rows, J_dot q_dot
 ``stops``          the joint stop model (rigid rows and events, or spring forces)
 ``solve``          forces: the rows and ``stage`` (accelerations and contact forces)
@@ -59,10 +61,11 @@ from .layout import (AIR, B_CON, B_FRIC, B_IMPACT, B_INPUT, B_LEN, B_PULLI, B_PU
                      cworkspace, free_set)
 from .integrate import INT_EULER, INT_HEUN, INT_RK4, INTEGRATORS
 from .solve import stage
+from .state import HybridState, Modes, Scratch, scratch
 
 __all__ = [
     "advance", "impact", "stage", "free_set", "world_frames", "point_world", "point_jac_row", "point_bias_acc",
-    "Geo", "CWork", "cworkspace",
+    "Geo", "CWork", "cworkspace", "HybridState", "Scratch", "scratch", "Modes",
     "AIR", "STICK", "SLIP",
     "M_Y1", "M_Q1", "M_SS", "M_CT", "M_CH", "M_FT", "M_FS", "M_AP", "M_AIRBORNE", "M_JUSTLEFT", "M_PULL",
     "M_SLIPBLOCK", "M_HOLD", "M_STOP", "MAX_VISITED", "MAX_STOPS", "MODE_LEN", "MAX_ROWS",

@@ -26,8 +26,10 @@ from .solve import stage
 
 
 @nb.njit(**_JIT)
-def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn, forces_out):
-    """Advance the hybrid system by up to ``dt`` [s] under constant ``tau``, in place.
+def advance(kt, geo, hs, tau, dt, sc):
+    """Advance the hybrid state ``hs`` (:class:`~.state.HybridState`) by up to ``dt`` [s]
+    under constant ``tau`` (n,) [N, N m], in place, with the scratch ``sc``
+    (:class:`~.state.Scratch`).
 
     Returns (code, time used [s]).  R_DONE: the whole dt was integrated.  Other codes
     stop early at the time used, for the caller (:class:`biped_sim.plant.Plant`) to act:
@@ -35,8 +37,11 @@ def advance(kt, geo, q, qd, tau, mode, fs, dt, ws, cw, free_buf, books, ev, evn,
     (the flat support foot wants to rock on its other sole point), R_SUP_LIFTOFF (the
     support's normal force would pull), falls, a non-finite state (the last finite
     state is kept) or a singular system.  Events inside the step are located to
-    TOL_G and recorded in ``ev`` (kind, arg, time from the call start).
+    TOL_G and recorded in ``sc.ev`` (kind, arg, time from the call start); ``sc.forces_out``
+    holds the contact forces at the start of the last interval.
     """
+    q, qd, mode, fs, books = hs
+    ws, cw, free_buf, ev, evn, forces_out = sc
     n = q.shape[0]
     t = 0.0
     A = cw.adv

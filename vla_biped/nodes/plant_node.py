@@ -363,7 +363,7 @@ class PlantNode(NodeBase):
         tau = np.zeros(pl.tree.n)
         tau[info.perm] = info.sgn * self._cmd
         WR, Wp = self._frames()
-        log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().mode, pl.W_p_root, np.int64(info.head_body),
+        log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().hs.mode, pl.W_p_root, np.int64(info.head_body),
                  info.head_off, pl.root.side == 'right', np.int64(pl.t_ns), WR, Wp, self.log,
                  self._log_n)
         if self.keep_torques:
@@ -478,7 +478,7 @@ class PlantNode(NodeBase):
         K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
         C.world_frames(scratch.kt, ws, WR, Wp)
         log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
-        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch.kernel_buffers().mode,
+        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch.kernel_buffers().hs.mode,
                  scratch.W_p_root, np.int64(info.head_body), info.head_off,
                  scratch.root.side == 'right', np.int64(0), WR, Wp, log, cnt)
         scratch.step(tau=np.zeros(n))
