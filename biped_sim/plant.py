@@ -233,7 +233,7 @@ class Plant:
         # workspaces are replaced by _set_root
         self._hs = C.HybridState(q=None, qd=None, mode=np.zeros(C.MODE_LEN, dtype=np.int64), fs=np.zeros(C.FS_LEN),
                                  books=np.zeros(C.B_LEN))
-        self._sc = C.scratch(18)
+        self._sc = C.scratch(model.tree(root).n)
         self.modes = C.Modes(self._hs.mode)   # the contact mode by name
         self._pending_exchange = False
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
@@ -268,23 +268,14 @@ class Plant:
     def t(self) -> float:
         return self.t_ns * 1e-9
 
-    @property
-    def q(self) -> np.ndarray:
-        """Generalised coordinates (n,) in the current tree's order (``HybridState.q``)."""
-        return self._hs.q
+    q = property(lambda self: self._hs.q, lambda self, v: self._set_state(q=v),
+                 doc="Generalised coordinates (n,) in the current tree's order (``HybridState.q``).")
+    qd = property(lambda self: self._hs.qd, lambda self, v: self._set_state(qd=v),
+                  doc="Their rates (n,) (``HybridState.qd``).")
 
-    @q.setter
-    def q(self, value: np.ndarray) -> None:
-        self._hs = self._hs._replace(q=value)
-
-    @property
-    def qd(self) -> np.ndarray:
-        """Their rates (n,) (``HybridState.qd``)."""
-        return self._hs.qd
-
-    @qd.setter
-    def qd(self, value: np.ndarray) -> None:
-        self._hs = self._hs._replace(qd=value)
+    def _set_state(self, **fields) -> None:
+        """Rebind fields of the hybrid state record (the arrays given, not copies)."""
+        self._hs = self._hs._replace(**fields)
 
     def kernel_buffers(self) -> StepRecords:
         """The compiled step's records (see :class:`StepRecords`), for compiled code that
