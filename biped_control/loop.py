@@ -84,10 +84,11 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
     """
     q, qd, mode = hs.q, hs.qd, hs.mode
     ws, ev, evn = sc.ws, sc.ev, sc.evn
-    ctl, p, iv, W_p_root, head_body, head_off, ref_off, support_right = ci
-    vmode, vW, vc, qc = vi
-    WR, Wp, row = fr
-    ev_all, ev_all_n, log, log_n, tau = out
+    ctl, p, iv, W_p_root, ref_off = ci.ctl, ci.p, ci.iv, ci.W_p_root, ci.ref_off
+    head_body, head_off, support_right = ci.head_body, ci.head_off, ci.support_right
+    vmode, vW, vc, qc = vi.vmode, vi.vW, vi.vc, vi.qc
+    WR, Wp, row = fr.WR, fr.Wp, fr.row
+    ev_all, ev_all_n, log, log_n, tau = out.ev_all, out.ev_all_n, out.log, out.log_n, out.tau
     n = q.shape[0]
     dt = dt_ns * 1e-9
     W_start = ctl[1:4]
@@ -262,11 +263,13 @@ class ClosedLoop:
             else:
                 core = self.core
                 hs, sc = pl.kernel_buffers()
-                ci = ControlInputs(core.ctl, core.p, core.iv, pl.W_p_root, np.int64(self.head_body), self.head_off,
-                                   self.ref_off, pl.root.side == "right")
-                vi = VisionInputs(core.vmode, core.vW, core.vc, core.qc)
-                fr = ControlFrames(core.WR, core.Wp, core.row)
-                out = ChunkOutputs(self._ev_all, self._ev_all_n, self.log, self._log_n, core.tau)
+                ci = ControlInputs(ctl=core.ctl, p=core.p, iv=core.iv, W_p_root=pl.W_p_root,
+                                   head_body=np.int64(self.head_body), head_off=self.head_off, ref_off=self.ref_off,
+                                   support_right=pl.root.side == "right")
+                vi = VisionInputs(vmode=core.vmode, vW=core.vW, vc=core.vc, qc=core.qc)
+                fr = ControlFrames(WR=core.WR, Wp=core.Wp, row=core.row)
+                out = ChunkOutputs(ev_all=self._ev_all, ev_all_n=self._ev_all_n, log=self.log, log_n=self._log_n,
+                                   tau=core.tau)
                 code, k, used = run_chunk(pl.kt, pl.geo, hs, sc, ci, vi, fr, out, np.int64(pl.t_ns),
                                           np.int64(pl.dt_ns), np.int64(n))
                 pl.absorb_steps(n_steps=int(k), events=self._ev_all[: int(self._ev_all_n[0])], code=int(code),

@@ -40,8 +40,8 @@ def advance(kt, geo, hs, tau, dt, sc):
     TOL_G and recorded in ``sc.ev`` (kind, arg, time from the call start); ``sc.forces_out``
     holds the contact forces at the start of the last interval.
     """
-    q, qd, mode, fs, books = hs
-    ws, cw, free_buf, ev, evn, forces_out = sc
+    q, qd, mode, fs, books = hs.q, hs.qd, hs.mode, hs.fs, hs.books
+    ws, cw, free_buf, ev, evn, forces_out = sc.ws, sc.cw, sc.free_buf, sc.ev, sc.evn, sc.forces_out
     n = q.shape[0]
     t = 0.0
     A = cw.adv
