@@ -81,7 +81,7 @@ open_choices:
     value: 0.2526
     range: [0.22, 0.28]             # heel to toe [m]
   ankle_offset:
-    value: 0.0563
+    value: 0.0571
     range: [0.04, 0.08]             # ankle ahead of the heel [m]
   psi_point:
     value: head_centre
@@ -90,13 +90,13 @@ open_choices:
     value: ankle
     choices: [toe, ankle, heel, contact_point]
   psi_reference_offset:
-    value: 0.1949
+    value: 0.1991
     range: [-0.1, 0.5]              # forward offset of psi's reference [m]
   psi_axes:
     value: world_parallel
     choices: [world_parallel, head_fixed]
   psi_reference_slide_time:
-    value: 0.3251
+    value: 0.3899
     range: [0.0, 0.6]               # T_ref: slide of psi's reference at an exchange [s]
   sign_t2: {value: 1, choices: [-1, 1]}
   sign_t3: {value: -1, choices: [-1, 1]}
@@ -105,19 +105,19 @@ open_choices:
   sign_t7: {value: 1, choices: [-1, 1]}
   sign_w8: {value: -1, choices: [-1, 1]}
   knee_stop:                        # knee hyperextension stop [rad]; null = off
-    value: 0.0637
+    value: 0.0616
     range: [-0.1, 0.1]
   knee_flexion_stop:                # knee flexion limit [rad] (flexion is negative: knee >= limit); null = off
     value: null
     range: [-2.6, -0.8]             # human knee flexion reaches about 2.3-2.5 rad
   tiptoe_stop:                      # support foot's rotation about its toe or heel from flat [rad]; null = off
-    value: null
+    value: 1.4508
     range: [0.2, 2.5]               # a human toe-off ends near 1.0-1.2 rad (toe joint extension)
   hip_range:                        # hip range [extension, flexion] rad (thigh forward is +); null = off
     value: null
     range: [-0.6, 2.2]              # human: about -0.5 (extension) to 2.1 rad (flexion)
   ankle_range:                      # anatomical ankle range [low, high] rad; null = off
-    value: [-0.8345, 0.4738]
+    value: [-0.8467, 0.4497]
     range: [-1.0, 1.0]
   waist_range:                      # q8 range [low, high] rad; null = off
     value: null
@@ -126,30 +126,30 @@ open_choices:
     value: spring
     choices: [constraint, spring]
   stop_stiffness:
-    value: 1257.0
+    value: 1073.3
     range: [200.0, 20000.0]         # N m/rad (spring stops)
   stop_damping:
-    value: 0.163
+    value: 0.0536
     range: [0.0, 200.0]             # N m s/rad (spring stops)
   exchange_requires_airborne:
     value: true
     choices: [false, true]
   min_step_time:
-    value: 0.1117
+    value: 0.1296
     range: [0.0, 0.5]               # s
   # Initial posture (model card: "upright with the free foot lifted; a step
   # stance; a small forward lean").  Anatomical angles, see docs/model.md.
   initial_free_hip:
-    value: 0.292
+    value: 0.3356
     range: [0.0, 0.4]               # free thigh forward of the pelvis [rad]
   initial_free_knee:
-    value: -0.3546
+    value: -0.4001
     range: [-0.8, 0.0]              # free knee flexion is negative [rad]
   initial_free_ankle:
-    value: 0.3979
+    value: 0.3875
     range: [-0.4, 0.4]              # free foot relative to its shank [rad]
   initial_lean:
-    value: -0.0328
+    value: -0.0314
     range: [-0.1, 0.2]              # support ankle lean, positive forward [rad]
 
 initial_state:

@@ -1,10 +1,6 @@
 """The slow tier: each paper case walks 30 s in-process with the defaults of
 config/model.yaml: no fall, no simulator failure, at least 30 support exchanges, at least
-6 m, and energy books that close to 1e-3 of the input.
-
-Cases 1-3 (the lower Kp_z) do not walk 30 s with the defaults yet (they fall at 5-6 s;
-docs/search.md); they are strict expected failures, so that a model file with which they
-walk makes this tier fail until the marks are removed."""
+6 m, and energy books that close to 1e-3 of the input (issue 11's goal; docs/search.md)."""
 
 import pytest
 
@@ -12,13 +8,9 @@ from biped_control.loop import ClosedLoop
 from biped_control.params import control_params
 from biped_sim.model import load
 
-WALKS = {4: True, 5: True, 1: False, 2: False, 3: False}
-
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", [
-    pytest.param(c, marks=() if walks else pytest.mark.xfail(strict=True, reason="falls at 5-6 s (issue 11)"))
-    for c, walks in WALKS.items()])
+@pytest.mark.parametrize("case", [1, 2, 3, 4, 5])
 def test_case_walks_30_s(case):
     model = load()
     res = ClosedLoop(model, control_params(model.config, case=case), duration_ns=30_000_000_000).run()
