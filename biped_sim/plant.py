@@ -370,7 +370,10 @@ class Plant:
             t_now = t0_ns + int(round(elapsed * 1e9))
             remaining = dt - elapsed
             if code == C.R_DONE:
-                if self._pending_exchange and self._exchange_allowed(t_now):
+                # a deferred exchange needs the free foot still on the floor: one that lifted
+                # off meanwhile (at a period's start) would root the tree at a foot in the air
+                # and drop its velocity unbooked (seen: 24.5 J, a pivot falling at 0.96 m/s)
+                if self._pending_exchange and self.modes.free_contact and self._exchange_allowed(t_now):
                     self._exchange(t_now, reason="stick")
                 break
             if code == C.R_EXCHANGE:

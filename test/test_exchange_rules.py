@@ -111,3 +111,24 @@ def test_repivot_and_heel_strike_on_the_humanoid(walk2):
     exchanges = [e for e in ev if e.kind == "exchange"]
     assert any(e.t_ns in heel_td for e in exchanges)
     assert all("pivot heel" in e.detail for e in exchanges if e.t_ns in heel_td)
+
+
+def test_a_deferred_exchange_waits_for_a_foot_on_the_floor():
+    """min_step_time defers an exchange; when it comes due the free foot must still touch.
+    In this model file the free heel lifted off one period before the deferred exchange came
+    due (t = 0.4 s), and the plant rooted the tree at the foot in the air, dropping its
+    pivot's 0.96 m/s unbooked (the books missed 24.5 J and the run ended as a simulator
+    failure).  Every exchange now roots at a foot at rest on the floor, and the books close."""
+    from pathlib import Path
+
+    from biped_control.loop import ClosedLoop
+    from biped_control.params import control_params
+    from biped_sim.config import load_model
+    from biped_sim.model import model_from_config
+    cfg = load_model(str(Path(__file__).parent / "data" / "exchange_after_liftoff_model.yaml"))
+    res = ClosedLoop(model_from_config(cfg), control_params(cfg, case=1), duration_ns=600_000_000).run()
+    p = res.plant
+    assert p.fallen is None, p.fallen
+    lost = [abs(float(e.detail.rsplit("lost pivot vz ", 1)[1].split()[0])) for e in p.events if e.kind == "exchange"]
+    assert lost and max(lost) < 1e-6, lost
+    assert abs(p.energy_residual()) < 1e-3 * abs(p.books.input)

@@ -150,6 +150,14 @@ class BagEvent:
     log_time_ns: int
 
 
+def _event_index(e: BagEvent) -> int:
+    """The plant's ordinal of a hybrid event (-1 for a status without one)."""
+    try:
+        return int(e.values.get('index', -1))
+    except ValueError:
+        return -1
+
+
 @dataclass
 class ExchangeState:
     """The state at a support exchange, before re-rooting (/gait/exchange_state), in the
@@ -674,7 +682,9 @@ class BagReader:
             t_end = t_last
         custom = dict(self._mcap_meta_custom)
         custom.update(self.custom_data)
-        events = sorted(self.events, key=lambda e: (e.log_time_ns, 0))
+        # the plant's ordinal (``index``) keeps events of one instant in the order they
+        # happened, however the recorder interleaved their messages
+        events = sorted(self.events, key=lambda e: (e.log_time_ns, _event_index(e)))
         node_events = sorted(self.node_events, key=lambda e: e.log_time_ns)
         rep = Replay(path=self.path, custom_data=custom, log=log, qlog=qlog,
                      dt_ns=int(self.dt_ns or self.model.config.sampling_time_ns),
