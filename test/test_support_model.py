@@ -10,15 +10,22 @@ import numpy as np
 import pytest
 
 from biped_sim import contact as C
-from biped_sim.config import ConfigError, load_model, parse_model
+from biped_sim.config import ConfigError, load_model, parse_model, with_choices
 from biped_sim.model import load, model_from_config
 from biped_sim.plant import Plant
 
 YANK_JOINT, YANK_TAU, YANK_STEPS = 4, -600.0, 100    # 20 ms: before the free foot touches down
 
 
+# the scenario's own posture and stops (the defaults it was built on), so that it does not
+# move with the walking defaults of config/model.yaml
+SCENE = dict(initial_free_hip=0.292, initial_free_knee=-0.3546, initial_free_ankle=0.3979,
+             initial_lean=-0.0328, tiptoe_stop=None, ankle_offset=0.0563, knee_stop=0.0637,
+             ankle_range=[-0.8345, 0.4738], stop_stiffness=1257.0, stop_damping=0.163, min_step_time=0.1117)
+
+
 def _model(support_model):
-    cfg = dataclasses.replace(load().config, support_model=support_model)
+    cfg = dataclasses.replace(with_choices(load().config, **SCENE), support_model=support_model)
     return model_from_config(cfg)
 
 
