@@ -71,9 +71,9 @@ assumptions:
   slip_damping_kf1: 0.0             # k_f1 of Eq. 14 [N s/m]; not given by the paper
 
 open_choices:
-  # Values: the set of the model card's "A 30 s walk with the rooted support" with which cases
-  # 4 and 5 walked 30 s (a CMA-ES search with the support held rooted); what each case does
-  # with it on this code: docs/search.md.
+  # Values: with these all five paper cases walk 30 s (32-38 exchanges) with the Heun integrator:
+  # the model card's "cases 4 and 5" set, then scans, combinations and a CMA-ES with the tiptoe
+  # stop (biped search, evaluation 15 of searchT, rounded to 4 decimals); docs/search.md.
   q8_axis:
     value: roll
     choices: [twist, roll]          # twist: about the trunk axis z; roll: lateral, about y
