@@ -127,7 +127,9 @@ WALK_WALL_BUDGET_S = 240.0
 def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float,
                   wall_budget_s: float | None = WALK_WALL_BUDGET_S) -> dict:
     """Walk one case for ``horizon_s``; the raw figures the score is built from.
-    ``simulator``: True when the simulator ended the run (its reason in ``reason``)."""
+    ``simulator``: True when the simulator ended the run (its reason in ``reason``);
+    ``settle_s``: when the step times settled (:func:`biped_control.walk.settle_time`), or None."""
+    from .walk import settle_time
     model = model_from_config(cfg)
     loop = ClosedLoop(model, control_params(cfg, case=case), duration_ns=int(horizon_s * 1e9))
     res = loop.run(wall_budget_s=wall_budget_s)
@@ -142,10 +144,10 @@ def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float,
             "reason": None if p.fallen is None else ("simulator: " if sim else "") + p.fallen.reason.split(":")[0],
             "steps": p.steps, "forward_steps": forward_steps,
             "progress_m": float(pel[-1] - pel[0]) if len(pel) else 0.0,
-            "head_above_waist_m": head_above}
+            "head_above_waist_m": head_above, "settle_s": settle_time(res)}
 
 
-def case_score(r: dict, horizon_s: float) -> float:
+def case_score(r: dict, horizon_s: float, cycle_weight: float = 0.0) -> float:
     """In [0, 4]: 0.5 survival + 1.5 stepping + 1.5 progress + 0.5 posture, each term in
     [0, 1] and the last three weighted by survival, so that standing still on one leg
     (the model card's first failure) scores at most 1 and walking forward scores more.
@@ -154,12 +156,21 @@ def case_score(r: dict, horizon_s: float) -> float:
     exchanges that put the new support at least 5 cm ahead), up to one per 0.6 s; progress: forward progress up to 0.2 m/s of the
     horizon (the walking goal of 6 m in 30 s), backward progress counts zero;
     posture: the head at least 0.5 m above the waist on average.
+
+    ``cycle_weight`` > 0 (``biped search --cycle-weight``) adds that weight times the fraction
+    of the horizon walked after the step times settled (``settle_s``), so that walks which
+    settle onto a cycle score more: the score's maximum is then 4 + cycle_weight.  Still
+    walking only, no number of Table II.
     """
     surv = min(r["time_s"] / horizon_s, 1.0)
     stepping = min(r.get("forward_steps", 0) / (horizon_s / 0.6), 1.0)
     prog = min(max(r["progress_m"], 0.0) / (0.2 * horizon_s), 1.0)
     posture = min(max(r["head_above_waist_m"], 0.0) / 0.5, 1.0)
-    return 0.5 * surv + 1.5 * stepping * surv + 1.5 * prog * surv + 0.5 * posture * surv
+    settled = 0.0
+    if cycle_weight and r.get("settle_s") is not None:
+        settled = min(max(r["time_s"] - r["settle_s"], 0.0) / horizon_s, 1.0)
+    return (0.5 * surv + 1.5 * stepping * surv + 1.5 * prog * surv + 0.5 * posture * surv
+            + cycle_weight * settled * surv)
 
 
 def _evaluate(job):
@@ -230,7 +241,7 @@ def horizon_at(schedule: list[tuple[float, int | None]], n_eval: int) -> float:
 
 def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.0,
                cases=(1, 2, 3, 4, 5), config: str | None = None, resume: bool = False, popsize: int | None = None,
-               sigma0: float = 0.25, progress=print) -> dict:
+               sigma0: float = 0.25, cycle_weight: float = 0.0, progress=print) -> dict:
     """CMA-ES over the open choices.  ``horizon_s``: seconds, or a schedule (see
     :func:`parse_horizons`) that lengthens the horizon as the search goes, so that long walks
     are what it learns from; the best is kept per horizon and ``best_config.yaml`` is the best
@@ -261,7 +272,7 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
         sim_failures, walks = 0, 0
         with open(trace_path, "w", newline="") as fh:
             csv.writer(fh).writerow(["eval", "horizon_s", "score"] + [f"case{c}_{k}" for c in cases
-                                                          for k in ("time", "steps", "progress", "reason")]
+                                                          for k in ("time", "steps", "progress", "reason", "settle")]
                                     + ["values"])
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
@@ -273,7 +284,7 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
             cands = [decode(space, x) for x in X]
             jobs_ = [(config, v, list(cases), horizon) for v in cands]
             results = list(pool.map(_evaluate, jobs_))
-            scores = [sum(case_score(r, horizon) for r in rs) / len(cases) for rs in results]
+            scores = [sum(case_score(r, horizon, cycle_weight) for r in rs) / len(cases) for rs in results]
             es.tell(X, [-s for s in scores])   # cma minimises
             with open(trace_path, "a", newline="") as fh:
                 w = csv.writer(fh)
@@ -282,7 +293,8 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
                     walks += len(rs)
                     sim_failures += sum(1 for r in rs if r.get("simulator"))
                     w.writerow([n_eval, horizon, f"{s:.4f}"] + [x for r in rs for x in
-                               (f"{r['time_s']:.2f}", r["steps"], f"{r['progress_m']:.2f}", r["reason"])]
+                               (f"{r['time_s']:.2f}", r["steps"], f"{r['progress_m']:.2f}", r["reason"],
+                                "" if r.get("settle_s") is None else f"{r['settle_s']:.2f}")]
                                + [json.dumps(v)])
                     if s > best["score"]:
                         best = {"score": s, "values": v, "results": rs, "eval": n_eval, "horizon_s": horizon,
@@ -296,7 +308,7 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
             (out / "best.json").write_text(json.dumps(dict(best, simulator_failures=sim_failures, walks=walks),
                                                       indent=2) + "\n")
             progress(f"{n_eval}/{budget} evaluations (horizon {horizon:g} s), best score {best['score']:.3f} "
-                     f"(max 4), simulator failures {sim_failures} of {walks} walks, "
+                     f"(max {4 + cycle_weight:g}), simulator failures {sim_failures} of {walks} walks, "
                      f"{time.perf_counter() - t0:.0f} s")
     plot_trace(trace_path, out / "score.png")
     return best
@@ -313,7 +325,7 @@ def plot_trace(trace_path: Path, png: Path) -> None:
     ax.plot(np.arange(1, len(s) + 1), s, ".", ms=3, label="candidate")
     ax.plot(np.arange(1, len(s) + 1), np.maximum.accumulate(s), "-", label="best so far")
     ax.set_xlabel("evaluation")
-    ax.set_ylabel("score (max 4)")
+    ax.set_ylabel("score")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=110)

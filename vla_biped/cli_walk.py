@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import sys
 import time
@@ -351,6 +352,9 @@ def _search_args(p):
     p.add_argument("--sigma", type=float, default=0.25, help="CMA-ES initial step in the unit cube (default 0.25)")
     p.add_argument("--cases", default="1,2,3,4,5", help="cases every candidate is scored on")
     p.add_argument("--popsize", type=int, help="CMA-ES population (default: cma's)")
+    p.add_argument("--cycle-weight", type=float, default=0.0, metavar="W",
+                   help="add W times the fraction of the horizon walked after the step times settled "
+                        "(rewards walks that settle onto a cycle; default 0: walking only)")
 
 
 @command("search", "search the model card's open choices (CMA-ES) for a configuration that walks", _search_args)
@@ -372,6 +376,8 @@ def cmd_search(args) -> int:
         return _fail(f"--budget and --jobs must be positive, got {args.budget}, {args.jobs}")
     if not 0 < args.sigma <= 1:
         return _fail(f"--sigma must be in (0, 1], got {args.sigma}")
+    if not (args.cycle_weight >= 0 and math.isfinite(args.cycle_weight)):
+        return _fail(f"--cycle-weight must be a finite number >= 0, got {args.cycle_weight}")
     if args.popsize is not None and args.popsize < 2:
         return _fail(f"--popsize must be at least 2 (CMA-ES needs two candidates to rank), got {args.popsize}")
     try:
@@ -382,7 +388,8 @@ def cmd_search(args) -> int:
         return _fail(f"--resume: no saved search in {out}")
     best = run_search(out=out, budget=args.budget, jobs=args.jobs, seed=args.seed, horizon_s=args.horizon,
                       cases=cases, config=getattr(args, "config", None), resume=args.resume,
-                      popsize=args.popsize, sigma0=args.sigma, progress=lambda m: print(m, file=sys.stderr))
-    print(f"best score {best['score']:.3f} of 4 after {best.get('eval')} evaluations; "
+                      popsize=args.popsize, sigma0=args.sigma, cycle_weight=args.cycle_weight,
+                      progress=lambda m: print(m, file=sys.stderr))
+    print(f"best score {best['score']:.3f} of {4 + args.cycle_weight:g} after {best.get('eval')} evaluations; "
           f"config: {out / 'best_config.yaml'}")
     return 0
