@@ -9,7 +9,8 @@ import numpy as np
 from biped_sim.log import L_HEADZ, L_PIN, L_Q8, L_QD8, L_T, L_WAISTZ, mode_name
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (imported on first use: plotting is optional)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -18,7 +19,7 @@ def _plt():
 
 def phase_portrait(log, path, *, split_t: float | None = None, title="waist joint q8"):
     """q8 against q8_dot (Figs. 3-4); with ``split_t`` [s] the transient and stable parts."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 4.5))
     t = log[:, L_T] * 1e-9
     if split_t is None:
@@ -38,7 +39,7 @@ def phase_portrait(log, path, *, split_t: float | None = None, title="waist join
 
 def heights(log, path):
     """Head and waist height against time (Fig. 5)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.2))
     t = log[:, L_T] * 1e-9
     ax.plot(t, log[:, L_HEADZ], lw=0.8, label="head (psi point)")
@@ -53,7 +54,7 @@ def heights(log, path):
 
 def power(log, path, *, labels=None):
     """Input power sum tau_i q_dot_i against time (Fig. 6); ``log`` may be a list of logs."""
-    plt = _plt()
+    plt = pyplot()
     logs = log if isinstance(log, (list, tuple)) else [log]
     fig, ax = plt.subplots(figsize=(7, 3.2))
     for i, lg in enumerate(logs):
@@ -73,7 +74,7 @@ def power(log, path, *, labels=None):
 
 def timeline(log, path):
     """Gait mode against time."""
-    plt = _plt()
+    plt = pyplot()
     codes = log[:, 8].astype(int)
     t = log[:, L_T] * 1e-9
     names = sorted({mode_name(c) for c in codes})
@@ -96,7 +97,7 @@ def timeline(log, path):
 
 def steps(step_rows, path):
     """Step lengths and step times per step."""
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
     k = [r["step"] for r in step_rows]
     a1.bar(k, [r["step_length_m"] for r in step_rows])
@@ -119,7 +120,7 @@ def stick_strip(log, path, *, model, n_frames: int = 16):
     from biped_sim.tree import Root
 
     from biped_sim.log import L_PIVTOE, L_Q, L_ROOT, L_SIDE
-    plt = _plt()
+    plt = pyplot()
     idx = np.linspace(0, len(log) - 1, n_frames).astype(int)
     fig, ax = plt.subplots(figsize=(min(2 + 1.0 * n_frames, 24), 3.2))
     span = []

@@ -155,9 +155,9 @@ def write_study(out: Path, study: dict) -> list[str]:
 def heat_maps(out: Path, study: dict) -> list[str]:
     """One PNG per metric: a heat map (latency x noise) per frame rate, the ideal reference
     value in the title, each cell annotated with its value and survived/runs."""
-    from .plots import _plt
+    from .plots import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     s = study["settings"]
     noises, lats, frs = s["noises_px"], s["latencies_s"], s["frame_rates_hz"]
     files = []

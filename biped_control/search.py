@@ -315,9 +315,8 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
 
 
 def plot_trace(trace_path: Path, png: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plots import pyplot
+    plt = pyplot()
     with open(trace_path) as fh:
         rows = list(csv.DictReader(fh))
     s = np.array([float(r["score"]) for r in rows])

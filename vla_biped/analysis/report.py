@@ -71,6 +71,7 @@ import numpy as np
 
 from biped_sim.log import L_PIVTOE, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
 from biped_control.summary import SUMMARY_FIELDS, RunFacts, step_table, summary_fields
+from biped_control.plots import pyplot
 from biped_control.walk import settle_time
 from biped_sim.plant import EnergyBooks
 
@@ -411,20 +412,13 @@ def write_report(out, rep: Replay, *, plots_on: bool = True, model=None, model_c
 # ------------------------------------------------------------------------------ plots
 
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
 def cycle_plot(rep: Replay, stab: dict, path):
     """The Poincare section of the stride: the distance of each section state from its
     supporting side's fixed point per step (units of the cycle size, log scale, with the
     decay |lambda|max^(k/2) of the fitted stride map), and q8 against q8_dot at the
     exchanges, left- and right-support ones marked apart, with the two fixed points and the
     right side's mirror image."""
-    plt = _plt()
+    plt = pyplot()
     t, X, sides = section_states(rep)
     sides = np.asarray(sides)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.5, 3.8))
@@ -488,7 +482,7 @@ def cycle_plot(rep: Replay, stab: dict, path):
 
 def phase_overlay(series: Sequence[np.ndarray], labels: Sequence[str], path, *, splits=None):
     """q8 against q8_dot of several runs (stable phase where a split is known)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4.8))
     for i, (lg, lab) in enumerate(zip(series, labels)):
         if not len(lg):
