@@ -14,7 +14,7 @@ estimator, exactly as the ``vision`` and ``controller`` nodes do in the node gra
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numba as nb
@@ -28,6 +28,7 @@ from biped_sim.log import L_LEN, log_step
 from biped_sim.model import Model
 from biped_sim.plant import Plant
 
+from .cycle import ExchangeSample
 from .compiled import combined_torque_est_k, combined_torque_k, kinematic_head_k, tree_points
 from .core import ControllerCore
 from .params import ControlParams
@@ -130,11 +131,14 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
 @dataclass
 class LoopResult:
     """What a closed-loop run leaves: the plant (final state, events, books), the log
-    (rows of LOG_NAMES), whether it was interrupted."""
+    (rows of LOG_NAMES), whether it was interrupted, and the state at each support exchange
+    before re-rooting (what the plant node publishes on /gait/exchange_state: the
+    walking cycle's Poincare section, :mod:`biped_control.cycle`)."""
     plant: Plant
     log: np.ndarray
     interrupted: bool = False
     vision: dict | None = None
+    exchanges: list = field(default_factory=list)
 
 
 class ClosedLoop:
@@ -149,6 +153,7 @@ class ClosedLoop:
         self.params = params
         self.plant = Plant(model)
         self.plant.on_exchange = self._on_exchange
+        self.exchanges: list[ExchangeSample] = []
         self.duration_ns = int(duration_ns)
         dt = self.plant.dt_ns
         cap = log_capacity if log_capacity is not None else self.duration_ns // dt + 2
@@ -180,6 +185,8 @@ class ClosedLoop:
         self.head_body, self.head_off, self.ref_off = tree_points(pl.tree, self.params)
 
     def _on_exchange(self, plant: Plant, t_ns: int):
+        self.exchanges.append(ExchangeSample(t_ns=int(t_ns), side=plant.root.side, q=plant.q.copy(),
+                                             qd=plant.qd.copy()))
         self.core.on_exchange(plant.kt, plant.q, plant.W_p_root, t_ns=plant.t_ns, t_exchange_ns=t_ns,
                               ref_off=self.ref_off)
 
@@ -219,11 +226,14 @@ class ClosedLoop:
         ``stop_requested()`` returning True ends the run early (interrupted).  After every
         chunk the energy books are checked (a run whose books stop closing ends as a
         simulator failure), and a run over ``wall_budget_s`` seconds of wall-clock time
-        ends as one too (so that no single run can hang a search)."""
+        ends as one too (so that no single run can hang a search); the budget counts from
+        the end of the first chunk, which on a cold cache compiles the kernels (minutes: not
+        the run's own time)."""
 
         pl = self.plant
         interrupted = False
         t_wall0 = time.perf_counter()
+        first_chunk = True
         while pl.fallen is None and pl.t_ns < self.duration_ns:
             if wall_budget_s is not None and time.perf_counter() - t_wall0 > wall_budget_s:
                 pl.simulator_failure(pl.t_ns, f"wall-clock budget of {wall_budget_s:g} s exceeded at "
@@ -284,8 +294,11 @@ class ClosedLoop:
                 self.core.sync_feedback()
             if progress is not None:
                 progress(pl.t_ns)
+            if first_chunk:
+                first_chunk, t_wall0 = False, time.perf_counter()
         if self.vision is not None and not interrupted and pl.t_ns >= self._next_vision:
             # the camera also sees the final state (as the vision node does): statistics only
             self._vision_now()
         return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])].copy(), interrupted=interrupted,
-                          vision=self.vision.stats() if self.vision is not None else None)
+                          vision=self.vision.stats() if self.vision is not None else None,
+                          exchanges=list(self.exchanges))

@@ -128,7 +128,12 @@ def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float,
                   wall_budget_s: float | None = WALK_WALL_BUDGET_S) -> dict:
     """Walk one case for ``horizon_s``; the raw figures the score is built from.
     ``simulator``: True when the simulator ended the run (its reason in ``reason``);
-    ``settle_s``: when the step times settled (:func:`biped_control.walk.settle_time`), or None."""
+    ``settle_s``: when the step times settled (:func:`biped_control.walk.settle_time`), or None;
+    ``cycle_s``: when the section states settled onto the cycle by the criterion of
+    ``biped analyze`` (:func:`biped_control.cycle.section_transient`), or None, and
+    ``cycle_excess``: where they did not, how far the failing coordinate strays (in units of
+    its cycle size; the criterion allows 0.1)."""
+    from .cycle import section_transient
     from .walk import settle_time
     model = model_from_config(cfg)
     loop = ClosedLoop(model, control_params(cfg, case=case), duration_ns=int(horizon_s * 1e9))
@@ -140,14 +145,20 @@ def evaluate_case(cfg: ModelConfig, case: int, horizon_s: float,
     pel = np.asarray(p.support_positions)
     forward_steps = int(np.sum(np.diff(pel) > 0.05)) if len(pel) > 1 else 0
     sim = p.fallen is not None and p.fallen.simulator
+    sec = section_transient(exchanges=res.exchanges, log=log, dt_ns=p.dt_ns)
     return {"case": case, "time_s": T, "fell": p.robot_fell, "simulator": sim,
             "reason": None if p.fallen is None else ("simulator: " if sim else "") + p.fallen.reason.split(":")[0],
             "steps": p.steps, "forward_steps": forward_steps,
             "progress_m": float(pel[-1] - pel[0]) if len(pel) else 0.0,
-            "head_above_waist_m": head_above, "settle_s": settle_time(res)}
+            "head_above_waist_m": head_above, "settle_s": settle_time(res),
+            "cycle_s": sec.time_s, "cycle_excess": sec.settling.excess}
 
 
-def case_score(r: dict, horizon_s: float, cycle_weight: float = 0.0) -> float:
+#: what ``--cycle-criterion`` names: the result key of the time the walk settled
+CYCLE_CRITERIA = {"steps": "settle_s", "section": "cycle_s"}
+
+
+def case_score(r: dict, horizon_s: float, cycle_weight: float = 0.0, cycle_criterion: str = "steps") -> float:
     """In [0, 4]: 0.5 survival + 1.5 stepping + 1.5 progress + 0.5 posture, each term in
     [0, 1] and the last three weighted by survival, so that standing still on one leg
     (the model card's first failure) scores at most 1 and walking forward scores more.
@@ -158,17 +169,20 @@ def case_score(r: dict, horizon_s: float, cycle_weight: float = 0.0) -> float:
     posture: the head at least 0.5 m above the waist on average.
 
     ``cycle_weight`` > 0 (``biped search --cycle-weight``) adds that weight times the fraction
-    of the horizon walked after the step times settled (``settle_s``), so that walks which
-    settle onto a cycle score more: the score's maximum is then 4 + cycle_weight.  Still
-    walking only, no number of Table II.
+    of the horizon walked after the walk settled, so that walks which settle onto a cycle
+    score more: the score's maximum is then 4 + cycle_weight.  ``cycle_criterion`` says
+    settled how: ``steps``, the step times (``settle_s``); ``section``, the section states by
+    the transient criterion ``biped analyze`` applies to the bag (``cycle_s``), the stricter
+    one.  Still walking only, no number of Table II.
     """
     surv = min(r["time_s"] / horizon_s, 1.0)
     stepping = min(r.get("forward_steps", 0) / (horizon_s / 0.6), 1.0)
     prog = min(max(r["progress_m"], 0.0) / (0.2 * horizon_s), 1.0)
     posture = min(max(r["head_above_waist_m"], 0.0) / 0.5, 1.0)
     settled = 0.0
-    if cycle_weight and r.get("settle_s") is not None:
-        settled = min(max(r["time_s"] - r["settle_s"], 0.0) / horizon_s, 1.0)
+    t_settle = r.get(CYCLE_CRITERIA[cycle_criterion])
+    if cycle_weight and t_settle is not None:
+        settled = min(max(r["time_s"] - t_settle, 0.0) / horizon_s, 1.0)
     return (0.5 * surv + 1.5 * stepping * surv + 1.5 * prog * surv + 0.5 * posture * surv
             + cycle_weight * settled * surv)
 
@@ -241,12 +255,17 @@ def horizon_at(schedule: list[tuple[float, int | None]], n_eval: int) -> float:
 
 def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.0,
                cases=(1, 2, 3, 4, 5), config: str | None = None, resume: bool = False, popsize: int | None = None,
-               sigma0: float = 0.25, cycle_weight: float = 0.0, progress=print) -> dict:
+               sigma0: float = 0.25, cycle_weight: float = 0.0, cycle_criterion: str = "steps",
+               progress=print) -> dict:
     """CMA-ES over the open choices.  ``horizon_s``: seconds, or a schedule (see
     :func:`parse_horizons`) that lengthens the horizon as the search goes, so that long walks
     are what it learns from; the best is kept per horizon and ``best_config.yaml`` is the best
-    at the longest horizon reached.  Simulator failures are counted, never hidden."""
+    at the longest horizon reached.  Simulator failures are counted, never hidden.
+    ``cycle_weight``, ``cycle_criterion``: the score's cycle term (:func:`case_score`)."""
     import cma
+
+    if cycle_criterion not in CYCLE_CRITERIA:
+        raise ValueError(f"cycle_criterion must be one of {sorted(CYCLE_CRITERIA)}, got {cycle_criterion!r}")
 
     schedule = parse_horizons(horizon_s) if isinstance(horizon_s, str) else (
         list(horizon_s) if isinstance(horizon_s, (list, tuple)) else [(float(horizon_s), None)])
@@ -272,7 +291,8 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
         sim_failures, walks = 0, 0
         with open(trace_path, "w", newline="") as fh:
             csv.writer(fh).writerow(["eval", "horizon_s", "score"] + [f"case{c}_{k}" for c in cases
-                                                          for k in ("time", "steps", "progress", "reason", "settle")]
+                                                          for k in ("time", "steps", "progress", "reason", "settle",
+                                                                             "cycle")]
                                     + ["values"])
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
@@ -284,7 +304,8 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
             cands = [decode(space, x) for x in X]
             jobs_ = [(config, v, list(cases), horizon) for v in cands]
             results = list(pool.map(_evaluate, jobs_))
-            scores = [sum(case_score(r, horizon, cycle_weight) for r in rs) / len(cases) for rs in results]
+            scores = [sum(case_score(r, horizon, cycle_weight, cycle_criterion) for r in rs) / len(cases)
+                      for rs in results]
             es.tell(X, [-s for s in scores])   # cma minimises
             with open(trace_path, "a", newline="") as fh:
                 w = csv.writer(fh)
@@ -294,7 +315,8 @@ def run_search(*, out: Path, budget: int, jobs: int, seed: int = 1, horizon_s=8.
                     sim_failures += sum(1 for r in rs if r.get("simulator"))
                     w.writerow([n_eval, horizon, f"{s:.4f}"] + [x for r in rs for x in
                                (f"{r['time_s']:.2f}", r["steps"], f"{r['progress_m']:.2f}", r["reason"],
-                                "" if r.get("settle_s") is None else f"{r['settle_s']:.2f}")]
+                                "" if r.get("settle_s") is None else f"{r['settle_s']:.2f}",
+                                "" if r.get("cycle_s") is None else f"{r['cycle_s']:.2f}")]
                                + [json.dumps(v)])
                     if s > best["score"]:
                         best = {"score": s, "values": v, "results": rs, "eval": n_eval, "horizon_s": horizon,

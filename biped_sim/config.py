@@ -94,6 +94,9 @@ class ModelConfig:
     airborne_clearance: float = 0.005
     support_model: str = "rooted"
     integrator: str = "rk4"
+    #: simulation.substep_tolerance [rad/s, m/s]: the step-size control's bound on an
+    #: interval's error estimate (biped_sim.contact.advance); None: off (the fixed step)
+    substep_tolerance: float | None = None
     source: str = field(default="<memory>", compare=False)
 
     @property
@@ -317,7 +320,7 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
 
     sim = _mapping("simulation", top["simulation"])
     _keys("simulation", sim, ("fall_head_height", "constraint_stabilization_rate", "airborne_clearance"),
-          optional=("support_model", "integrator"))
+          optional=("support_model", "integrator", "substep_tolerance"))
     fall_h = _number("simulation.fall_head_height", sim["fall_head_height"], positive=True)
     rate = _number("simulation.constraint_stabilization_rate", sim["constraint_stabilization_rate"], nonneg=True)
     clear = _number("simulation.airborne_clearance", sim["airborne_clearance"], nonneg=True)
@@ -329,6 +332,9 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
     if integrator not in INTEGRATORS:
         raise ConfigError("simulation.integrator",
                           f"expected one of {', '.join(INTEGRATORS)}, got {integrator!r}", integrator)
+    sub_tol = sim.get("substep_tolerance")
+    if sub_tol is not None:
+        sub_tol = _number("simulation.substep_tolerance", sub_tol, positive=True)
 
     return ModelConfig(
         gravity=gravity, sampling_time_ns=dt, links=MappingProxyType(links),
@@ -343,7 +349,7 @@ def parse_model(data: Any, *, source: str = "<memory>") -> ModelConfig:
         slip_damping_kf1=_number("assumptions.slip_damping_kf1", asm["slip_damping_kf1"], nonneg=True),
         open_choices=MappingProxyType(open_choices), support_side=side,
         fall_head_height=fall_h, stabilization_rate=rate, airborne_clearance=clear,
-        support_model=support_model, integrator=integrator, source=source,
+        support_model=support_model, integrator=integrator, substep_tolerance=sub_tol, source=source,
     )
 
 

@@ -65,6 +65,7 @@ def config_document(cfg: ModelConfig) -> dict:
             "airborne_clearance": cfg.airborne_clearance,
             "support_model": cfg.support_model,
             "integrator": cfg.integrator,
+            **({} if cfg.substep_tolerance is None else {"substep_tolerance": cfg.substep_tolerance}),
         },
     }
 

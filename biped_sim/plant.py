@@ -188,6 +188,7 @@ def make_geo(model: Model, tree: KinematicTree, stops: list[StopSpec]):
         stop_c=float(cfg.choice("stop_damping")),
         rooted=cfg.support_model == "rooted",
         integrator=np.int64(C.INTEGRATORS[cfg.integrator]),
+        sub_tol=float(cfg.substep_tolerance or 0.0),
     )
 
 
@@ -257,7 +258,9 @@ class Plant:
         self.root = root
         self.tree = self.model.tree(root)
         self.kt = K.pack(self.tree)
-        self._sc = self._sc._replace(ws=K.workspace(self.tree.n), cw=C.cworkspace(self.tree.n))
+        # the step-size control's counts are kept over the run (one array across trees)
+        self._sc = self._sc._replace(ws=K.workspace(self.tree.n),
+                                     cw=C.cworkspace(self.tree.n)._replace(stats=self._sc.cw.stats))
         self.geo = make_geo(self.model, self.tree, self.stops)
         self.q = np.ascontiguousarray(q, dtype=float).copy()
         self.qd = np.ascontiguousarray(qd, dtype=float).copy()
@@ -313,6 +316,15 @@ class Plant:
         fc = "flat" if ct and ch else "toe" if ct else "heel" if ch else "air"
         fsl = "none" if fc == "air" else ("slip" if m.free_tangential == C.SLIP else "stick")
         return GaitMode(self.root.side, sc, ss, fc, fsl)
+
+    def integrator_stats(self) -> dict:
+        """The step-size control over the run (``simulation.substep_tolerance``): intervals
+        halved and steps' intervals that ended shortened, the largest error estimate of a full
+        interval [rad/s, m/s] and how many full intervals exceeded 1e-3, 1e-2, 1e-1 and 1."""
+        st = self._sc.cw.stats
+        return {"halvings": int(st[C.ST_HALVINGS]), "shortened_intervals": int(st[C.ST_SHORT]),
+                "max_error_estimate": float(st[C.ST_MAX_ERR]),
+                "intervals_over": {f"{lim:g}": int(st[C.ST_OVER + b]) for b, lim in enumerate((1e-3, 1e-2, 1e-1, 1.0))}}
 
     def contact_forces(self) -> dict:
         """Forces at the start of the last step [N]: support normal/tangential, its heel/toe

@@ -161,6 +161,9 @@ simulation:
   airborne_clearance: 0.005         # the free foot counts as airborne (exchange rule) once both sole points are this high [m]
   integrator: heun                  # rk4 | heun | semi_implicit_euler: the one-step scheme at the sampling
                                     # time (docs/model.md, "Integrator"); its energy books are its own discrete work
+  substep_tolerance: 0.5            # step-size control [rad/s, m/s]: an interval whose error estimate (end velocity
+                                    # against the Euler step's) exceeds this is halved; the sampling time stays 2e-4 s
+                                    # (docs/model.md, "Step-size control"); absent: off, the fixed step
   support_model: rooted             # rooted: the paper's Eq. 15, the support foot never leaves the floor (a pull
                                     # is held and reported); unilateral: a pulling support with no other contact
                                     # ends the run as `flight` (our rule, an option)

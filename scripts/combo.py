@@ -5,8 +5,11 @@
 combos.json: {"name": {"open_choice": value, ...}, ...}; each combination is applied on top of
 the base model file (default config/model.yaml) and walked on every case (default 1,2,3,4,5)
 for HORIZON_S simulated seconds, two processes at a time.  One CSV row per combination and case:
-time before the run ended, support exchanges, forward progress, the ending, and when the step times
-settled (``biped_control.walk.settle_time``; empty if they never did).
+time before the run ended, support exchanges, forward progress, the ending, when the step times
+settled (``biped_control.walk.settle_time``; empty if they never did), when the section states
+settled by the criterion of ``biped analyze`` (``cycle_s``, ``biped_control.cycle.section_transient``)
+and, where they did not, how far the failing coordinate strays in units of its cycle size
+(``cycle_excess``; the criterion allows 0.1).
 """
 from __future__ import annotations
 
@@ -27,15 +30,18 @@ def main(argv) -> int:
     names = [name for name in combos for _ in cases]
     with open(out, "w", newline="") as fh, ProcessPoolExecutor(max_workers=2) as pool:
         w = csv.writer(fh)
-        w.writerow(["combo", "case", "time_s", "steps", "progress_m", "reason", "settle_s", "values"])
+        w.writerow(["combo", "case", "time_s", "steps", "progress_m", "reason", "settle_s", "cycle_s", "cycle_excess",
+                    "values"])
         for name, (job, rs) in zip(names, zip(jobs, pool.map(_evaluate, jobs))):
             r = rs[0]
             settle = "" if r.get("settle_s") is None else f"{r['settle_s']:.2f}"
+            cyc = "" if r.get("cycle_s") is None else f"{r['cycle_s']:.2f}"
+            exc = "" if r.get("cycle_excess") is None else f"{r['cycle_excess']:.2f}"
             row = [name, r["case"], f"{r['time_s']:.2f}", r["steps"], f"{r['progress_m']:.2f}", r["reason"],
-                   settle, json.dumps(job[1])]
+                   settle, cyc, exc, json.dumps(job[1])]
             w.writerow(row)
             fh.flush()
-            print(*row[:7], flush=True)
+            print(*row[:9], flush=True)
     return 0
 
 

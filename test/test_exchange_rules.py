@@ -132,3 +132,16 @@ def test_a_deferred_exchange_waits_for_a_foot_on_the_floor():
     lost = [abs(float(e.detail.rsplit("lost pivot vz ", 1)[1].split()[0])) for e in p.events if e.kind == "exchange"]
     assert lost and max(lost) < 1e-6, lost
     assert abs(p.energy_residual()) < 1e-3 * abs(p.books.input)
+
+
+def test_the_loop_keeps_the_section_state_of_every_exchange(walk2):
+    """LoopResult.exchanges: one state per exchange, at its time, of the old support (the
+    sides alternate), before re-rooting."""
+    res, seen = walk2
+    p = res.plant
+    ex = res.exchanges
+    assert len(ex) == p.steps == len(seen) and [x.t_ns for x in ex] == [s["t_ns"] for s in seen]
+    assert [x.t_ns for x in ex] == list(p.exchange_times_ns)
+    assert all(a.side != b.side for a, b in zip(ex, ex[1:]))
+    assert all(x.q.shape == (18,) and x.qd.shape == (18,) and np.all(np.isfinite(x.q)) for x in ex)
+    assert ex[-1].side != p.root.side          # the old support: the run ends on the new one

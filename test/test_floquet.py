@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from vla_biped.analysis.floquet import cycle_spread, fit_return_map, transient_length
+from biped_control.floquet import cycle_spread, fit_return_map, transient_length
 
 
 def test_damped_oscillator_return_map(rng):

@@ -65,3 +65,14 @@ def test_a_tiny_search_writes_its_trace_and_a_loadable_best(tmp_path, capsys):
     # resume continues the same trace
     assert main([*args[:2], "4", *args[3:], "--resume"]) == 0
     assert len(list(csv.DictReader(open(out / "trace.csv")))) == 4
+
+
+def test_cycle_criterion_picks_the_settle_figure():
+    """--cycle-criterion section scores the section states' settling (cycle_s), the stricter
+    criterion of biped analyze; steps (the default) the step times' (settle_s)."""
+    r = dict(WALK, settle_s=6.0, cycle_s=18.0)
+    assert case_score(r, 30.0, 1.0) == pytest.approx(4.0 + 24.0 / 30.0)
+    assert case_score(r, 30.0, 1.0, "section") == pytest.approx(4.0 + 12.0 / 30.0)
+    assert case_score(dict(r, cycle_s=None), 30.0, 1.0, "section") == pytest.approx(4.0)
+    with pytest.raises(KeyError):
+        case_score(r, 30.0, 1.0, "never")

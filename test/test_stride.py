@@ -4,7 +4,7 @@ step map of a symmetric one, and the transient criterion relative to the cycle's
 import numpy as np
 import pytest
 
-from vla_biped.analysis.floquet import analyse_cycle, settled_from, transient_length
+from biped_control.floquet import analyse_cycle, settled_from, transient_length
 
 NAMES = ('waist', 'waist_dot', 'stance_hip', 'swing_hip', 'stance_hip_dot', 'swing_hip_dot')
 SCALE = np.array([0.3, 0.4, 0.2, 0.2, 1.0, 1.0])
@@ -212,3 +212,29 @@ def test_cycle_stability_reports_a_symmetric_gait_as_period_one(model, rng):
     st2 = cycle_stability(_fake_replay(X2, sides), model)
     assert st2['symmetric'] is False and st2['mirrored']['period'] == 2
     assert st2['asymmetry']['largest'] in ('waist', 'waist_dot')
+
+
+def test_in_process_section_transient_is_the_bag_criterion(model, rng):
+    """biped_control.cycle.section_transient (what a search asks of an in-process walk) gives
+    the transient cycle_stability gives for the same states and logs (what biped analyze
+    asks of the bag), and names the same failing coordinate where the states never settle."""
+    from biped_control.cycle import ExchangeSample, section_transient
+    from vla_biped.analysis.report import cycle_stability
+
+    D = np.diag(MIRROR)
+    J = _contraction(rng, 0.8)
+    _t, X, sides = alternating_walk(rng, J_left=J, J_right=D @ J @ D, x_left=X_LEFT, x_right=MIRROR * X_LEFT,
+                                    K=40, dev0=0.3)
+    scatter = np.outer(0.1 * np.sin(1.3 * np.arange(len(X))), [0, 0, 0, 1.0, 0, 0])
+    for XX in (X, X + scatter):       # settled; a swing hip that scatters by half its cycle size
+        rep = _fake_replay(XX, sides)
+        st = cycle_stability(rep, model)
+        samples = [ExchangeSample(t_ns=x.t_ns, side=x.root.side, q=x.q, qd=x.qd) for x in rep.exchanges]
+        sec = section_transient(exchanges=samples, log=rep.log, qlog=rep.qlog, dt_ns=rep.dt_ns)
+        assert sec.steps == st['transient_steps']
+        assert sec.time_s == st['transient_time_s']
+        assert sec.settling.failing == st['failing_coordinate']
+    assert st['transient_steps'] is None and st['failing_coordinate'] == 'swing_hip'
+    # too few exchanges: no transient, and the reason says so
+    sec = section_transient(exchanges=samples[:5], log=rep.log, qlog=rep.qlog, dt_ns=rep.dt_ns)
+    assert sec.steps is None and 'fewer than 4 of each side' in sec.settling.message

@@ -353,8 +353,11 @@ def _search_args(p):
     p.add_argument("--cases", default="1,2,3,4,5", help="cases every candidate is scored on")
     p.add_argument("--popsize", type=int, help="CMA-ES population (default: cma's)")
     p.add_argument("--cycle-weight", type=float, default=0.0, metavar="W",
-                   help="add W times the fraction of the horizon walked after the step times settled "
+                   help="add W times the fraction of the horizon walked after the walk settled "
                         "(rewards walks that settle onto a cycle; default 0: walking only)")
+    p.add_argument("--cycle-criterion", choices=("steps", "section"), default="steps",
+                   help="settled how, for --cycle-weight: 'steps', the step times (default); 'section', the "
+                        "state at the exchanges, by the transient criterion of biped analyze (stricter)")
 
 
 @command("search", "search the model card's open choices (CMA-ES) for a configuration that walks", _search_args)
@@ -389,7 +392,7 @@ def cmd_search(args) -> int:
     best = run_search(out=out, budget=args.budget, jobs=args.jobs, seed=args.seed, horizon_s=args.horizon,
                       cases=cases, config=getattr(args, "config", None), resume=args.resume,
                       popsize=args.popsize, sigma0=args.sigma, cycle_weight=args.cycle_weight,
-                      progress=lambda m: print(m, file=sys.stderr))
+                      cycle_criterion=args.cycle_criterion, progress=lambda m: print(m, file=sys.stderr))
     print(f"best score {best['score']:.3f} of {4 + args.cycle_weight:g} after {best.get('eval')} evaluations; "
           f"config: {out / 'best_config.yaml'}")
     return 0

@@ -45,7 +45,7 @@ module             stage
 from .advance import advance
 from .frames import point_bias_acc, point_jac_row, point_world, world_frames
 from .impact import impact
-from .layout import (AIR, B_CON, B_FRIC, B_IMPACT, B_INPUT, B_LEN, B_PULLI, B_PULLMIN, B_PULLT, B_STOP,
+from .layout import (ST_HALVINGS, ST_LEN, ST_MAX_ERR, ST_OVER, ST_SHORT, AIR, B_CON, B_FRIC, B_IMPACT, B_INPUT, B_LEN, B_PULLI, B_PULLMIN, B_PULLT, B_STOP,
                      B_STOPIMP, B_VISC, EV_FREE_SLIP, EV_FREE_STICK, EV_INCONSISTENT, EV_LIFTOFF,
                      EV_STOP_HIT, EV_STOP_RELEASE, EV_SUP_FLAT, EV_SUP_POINT, EV_SUP_PRESS, EV_SUP_PULL,
                      EV_SUP_SLIP, EV_SUP_STICK, EV_TOUCHDOWN, EVBUF, EVENT_NAMES, F_FSLIPC, F_FSUP, F_LEN,
@@ -78,6 +78,7 @@ __all__ = [
     "EV_TOUCHDOWN", "EV_LIFTOFF", "EV_FREE_SLIP", "EV_FREE_STICK", "EV_SUP_POINT", "EV_SUP_FLAT", "EV_SUP_SLIP",
     "EV_SUP_STICK", "EV_STOP_HIT", "EV_STOP_RELEASE", "EV_INCONSISTENT", "EV_SUP_PULL", "EV_SUP_PRESS",
     "INCONSISTENT_DETAIL", "INC_NO_FREE_MODE", "INC_CYCLE", "INC_SLIP_BLEW_UP", "INC_ILL_POSED_SLIP", "INC_ZENO",
+    "ST_HALVINGS", "ST_SHORT", "ST_MAX_ERR", "ST_OVER", "ST_LEN",
     "ZENO_EVENTS", "EVENT_NAMES", "EVBUF",
     "R_DONE", "R_EXCHANGE", "R_REPIVOT", "R_SUP_LIFTOFF", "R_FALL_LINK", "R_FALL_HEAD", "R_NONFINITE", "R_SINGULAR",
     "R_EVENTS",

@@ -19,8 +19,8 @@ from .layout import (A_BASE, A_D0, A_D1, A_G0, A_G1, A_G1END, A_GDP, A_GP, A_K1Q
                      G_SUP_SLIP, INC_CYCLE, INC_SLIP_BLEW_UP, INC_ZENO, LOCK_Q1, LOCK_Y1, M_AIRBORNE, M_AP, M_CH,
                      M_CT, M_HOLD, M_JUSTLEFT, M_Q1, M_SLIPBLOCK, M_Y1, N_EVCAND, N_POWERS, NO_LOCK, NO_POINT,
                      NO_STOP, R_DONE, R_EVENTS, R_EXCHANGE, R_NONFINITE, R_SINGULAR, STICK, TANG_FORCE_STICK,
-                     TANG_MODE, TANG_TRY_STICK, TOL_G, V_WILD, ZENO_EVENTS, _free_contact, _free_slipping,
-                     _record)
+                     MAX_HALVINGS, MAX_SHORT_PASSES, ST_HALVINGS, ST_MAX_ERR, ST_OVER, ST_SHORT, TANG_MODE,
+                     TANG_TRY_STICK, TOL_G, V_WILD, ZENO_EVENTS, _free_contact, _free_slipping, _record)
 from .modes import _new_instant, _visit
 from .solve import stage
 
@@ -39,6 +39,14 @@ def advance(kt, geo, hs, tau, dt, sc):
     state is kept) or a singular system.  Events inside the step are located to
     TOL_G and recorded in ``sc.ev`` (kind, arg, time from the call start); ``sc.forces_out``
     holds the contact forces at the start of the last interval.
+
+    Step-size control (``geo.sub_tol`` > 0, ``simulation.substep_tolerance``): the
+    sampling period stays the paper's, but an interval whose error estimate exceeds
+    ``sub_tol`` is halved (at most MAX_HALVINGS times) and the step goes on from its end
+    in further intervals.  The estimate is the difference between the scheme's end
+    velocities and the explicit Euler step's from the same first stage (for Heun exactly
+    h/2 |a(end) - a(start)|, its local error) [rad/s, m/s]; the semi-implicit Euler scheme
+    has none and is never subdivided.  ``cw.stats`` counts halvings and the estimates seen.
     """
     q, qd, mode, fs, books = hs.q, hs.qd, hs.mode, hs.fs, hs.books
     ws, cw, free_buf, ev, evn, forces_out = sc.ws, sc.cw, sc.free_buf, sc.ev, sc.evn, sc.forces_out
@@ -60,11 +68,15 @@ def advance(kt, geo, hs, tau, dt, sc):
     ispos = cw.advi
     _new_instant(cw, mode)
     zeno = False
-    for _event in range(16):
+    stats = cw.stats
+    n_short = 0         # passes that ended early by the step-size control (not events)
+    for _event in range(16 + MAX_SHORT_PASSES):
         remaining = dt - t
         if remaining <= 1e-15:
             break
-        if _event >= ZENO_EVENTS and not zeno:
+        if _event - n_short >= 16:
+            break
+        if _event - n_short >= ZENO_EVENTS and not zeno:
             # events accumulating inside one step (a rocking or slip-stick sequence whose
             # events come ever closer, e.g. 19 ns apart): hold the contact mode for the rest
             # of the step, taking the limit where both free sole points are down
@@ -118,6 +130,33 @@ def advance(kt, geo, hs, tau, dt, sc):
         h = remaining
         if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
             return R_SINGULAR, t
+        shortened = False
+        for _half in range(MAX_HALVINGS + 1):
+            err = 0.0
+            for i in range(n):
+                e = abs(v1[i] - v0[i] - h * k1v[i])
+                if not math.isfinite(e):
+                    err = math.inf
+                    break
+                if e > err:
+                    err = e
+            if _half == 0:      # the distribution of the full intervals' estimates
+                if err > stats[ST_MAX_ERR]:
+                    stats[ST_MAX_ERR] = err
+                lim = 1e-3
+                for b in range(4):
+                    if err > lim:
+                        stats[ST_OVER + b] += 1
+                    lim *= 10.0
+            if not (geo.sub_tol > 0.0 and err > geo.sub_tol) or _half == MAX_HALVINGS \
+                    or n_short >= MAX_SHORT_PASSES:
+                break
+            h *= 0.5
+            shortened = True
+            stats[ST_HALVINGS] += 1
+            if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1,
+                                   v1, pw):
+                return R_SINGULAR, t
         finite = True       # every coordinate and rate finite
         tame = True         # and every rate below V_WILD
         for i in range(n):
@@ -177,6 +216,9 @@ def advance(kt, geo, hs, tau, dt, sc):
                 books[c] += pw[c]
             _pull_books(books, forces_out, h)
             t += h
+            if shortened:
+                n_short += 1
+                stats[ST_SHORT] += 1
             _new_instant(cw, mode)
             if zeno:
                 mode[M_HOLD] = 1

@@ -112,6 +112,15 @@ TOL_P = 1e-9        # N s: an impulse of -1e-9 N s is round-off, not a pull
 SLIP_C_MIN = 0.25   # the least F_SLIPC of a well-posed support slip (walks: 0.77-3.5; Painleve: <= 0)
 V_WILD = 1e4        # rad/s, m/s: a rate no interval of a slipping support may reach (an ill-posed slip)
 EVBUF = 64
+#: step-size control (simulation.substep_tolerance, advance()): an interval is halved at most
+#: this often (to 1/1024 of the sampling time), and a step may end at most this many
+#: shortened intervals (beyond: R_EVENTS, a simulator failure)
+MAX_HALVINGS = 10
+MAX_SHORT_PASSES = 64
+#: slots of cw.stats: halvings, shortened intervals, the largest error estimate seen
+#: [rad/s, m/s], and the counts of intervals whose estimate exceeded 1e-3, 1e-2, 1e-1, 1
+(ST_HALVINGS, ST_SHORT, ST_MAX_ERR, ST_OVER) = 0, 1, 2, 3
+ST_LEN = ST_OVER + 4
 
 # rows of the scratch cw.adv, each owned by one user so that nothing a caller holds is
 # overwritten by a helper it calls
@@ -130,10 +139,10 @@ A_ROWS = 34
 
 Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
-                        "fall_head_z need_airborne clearance stop_k stop_c rooted integrator",
-                 defaults=(False, 0))  # the plant always sets both from simulation.*
+                        "fall_head_z need_airborne clearance stop_k stop_c rooted integrator sub_tol",
+                 defaults=(False, 0, 0.0))  # the plant always sets these from simulation.*
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y")
+                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y stats")
 
 
 def cworkspace(n: int) -> CWork:
@@ -148,7 +157,9 @@ def cworkspace(n: int) -> CWork:
                  adv=z((A_ROWS, max(n, N_EVCAND, N_POWERS))), advi=np.zeros(N_EVCAND, dtype=np.int64),
                  # the modes visited at the current instant (cycle detection in advance())
                  vis=np.zeros((MAX_VISITED, MODE_LEN), dtype=np.int64), visn=np.zeros(1, dtype=np.int64),
-                 S=z((MAX_ROWS + 1, MAX_ROWS + 1)), Y=z(n))
+                 S=z((MAX_ROWS + 1, MAX_ROWS + 1)), Y=z(n),
+                 # the step-size control's counts (ST_* below), kept over the run
+                 stats=z(ST_LEN))
 
 
 # ----------------------------------------------------------------------------- mode accessors

@@ -53,6 +53,7 @@ import numpy as np
 
 from biped_sim.log import L_HEADY, L_HEADZ, L_LEN, L_MODE, L_PABS, L_PELVY, L_PIN, L_PIVTOE, L_PPOS, \
     L_Q, L_Q8, L_QD8, L_ROOT, L_SIDE, L_T, L_WAISTZ, FREE_CONTACT, SUPPORT_CONTACT
+from biped_control.cycle import QLOG_EVERY  # periods between rows of the tree-coordinate log
 from vla_biped.nodes import topics as T
 from biped_sim.tree import Root
 
@@ -62,7 +63,6 @@ from .pelvis import ROOT_CODE, ROOTS, TreeMaps
 from .streams import REORDER_WINDOW_NS, Growing as _Growing, Stream as _Stream
 
 LOG_COLS = L_ROOT + 3            # the 16 log columns a replay rebuilds (LOG_NAMES[:16])
-QLOG_EVERY = 50                  # periods between rows of the tree-coordinate log (stick figures)
 #: states gathered before they are paired and turned into log rows (the kinematics are
 #: vectorised over them: fewer, larger batches)
 EMIT_BLOCK = 8192

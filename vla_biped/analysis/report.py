@@ -31,7 +31,7 @@ The Poincare section is the state at each support exchange, before re-rooting
 relative: ``SECTION`` = the waist q8 and its rate, the stance and swing hip angles (q4, q5)
 and their rates.  The waist swings with the supporting side, so the states alternate
 between a left- and a right-support cluster: the walking cycle is a **stride** (two steps).
-:func:`~vla_biped.analysis.floquet.analyse_cycle` gives, from the section states
+:func:`~biped_control.floquet.analyse_cycle` gives, from the section states
 x_1..x_K (K = steps) and their old support sides:
 
 * transient: the cycle is entered at the first step after which every section coordinate
@@ -69,23 +69,17 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from biped_sim.log import L_PIVTOE, L_Q, L_Q8, L_QD8, L_SIDE, L_T, LOG_NAMES
+from biped_sim.log import L_Q8, L_QD8, L_T, LOG_NAMES
 from biped_control.summary import SUMMARY_FIELDS, RunFacts, step_table, summary_fields
 from biped_control.plots import pyplot
 from biped_control.walk import settle_time
 from biped_sim.plant import EnergyBooks
 
-from .floquet import analyse_cycle
-from .replay import LOG_COLS, QLOG_EVERY, Replay
+from biped_control.cycle import (LINEAR_TOL, MIN_TAIL, RANK_TOL, SECTION, SECTION_UNITS, TRANSIENT_TOL,
+                                 cycle_size_of)
+from biped_control.floquet import analyse_cycle
+from .replay import LOG_COLS, Replay
 
-#: section coordinates: (name, tree index, rate?)
-SECTION = (('waist', 8, False), ('waist_dot', 8, True), ('stance_hip', 4, False), ('swing_hip', 5, False),
-           ('stance_hip_dot', 4, True), ('swing_hip_dot', 5, True))
-SECTION_UNITS = ('rad', 'rad/s', 'rad', 'rad', 'rad/s', 'rad/s')
-TRANSIENT_TOL = 0.1
-LINEAR_TOL = 0.5
-MIN_TAIL = 4
-RANK_TOL = 1e-8
 WALL_FIELDS = ('wall_time_s', 'real_time_factor')
 CONFIG_FIELDS = ('case', 'kpz', 'd', 'duration_s')
 
@@ -253,38 +247,9 @@ def section_mirror(model) -> np.ndarray:
 
 
 def cycle_size(rep: Replay, X: np.ndarray):
-    """Each section coordinate's cycle size: its RMS swing about its mean over the recorded
-    motion (q8 and q8_dot from every period of the log; q4, q5 from the tree-coordinate log,
-    their rates from the differences of its consecutive rows within one support tree).
-    Where the record gives no swing, the section states' own spread (else 1).  Returns
-    (scale, {coordinate: where it came from})."""
-    scale = np.zeros(len(SECTION))
-    src = {}
-    log, qlog = rep.log, rep.qlog
-    for j, (n, i, rate) in enumerate(SECTION):
-        v = None
-        if i == 8 and len(log) > 2:
-            v = log[:, L_QD8 if rate else L_Q8]
-            where = 'log (every period)'
-        elif len(qlog) > 2:
-            q = qlog[:, L_Q + i]
-            if not rate:
-                v, where = q, 'tree-coordinate log'
-            else:
-                dt = np.diff(qlog[:, L_T]) * 1e-9
-                same = ((np.diff(qlog[:, L_SIDE]) == 0) & (np.diff(qlog[:, L_PIVTOE]) == 0)
-                        & (np.abs(dt - QLOG_EVERY * rep.dt_ns * 1e-9) < 0.5 * rep.dt_ns * 1e-9))
-                if np.sum(same) > 2:
-                    v, where = (np.diff(q) / np.where(dt > 0, dt, 1.0))[same], 'differences of the tree-coordinate log'
-        sd = float(np.std(v)) if v is not None else 0.0
-        if not (sd > 0 and math.isfinite(sd)):
-            sd = float(np.std(X[:, j])) if len(X) else 0.0
-            where = "the section states' own spread (the record gives no swing)"
-            if not sd > 0:
-                sd, where = 1.0, 'no swing recorded: 1'
-        scale[j] = sd
-        src[n] = where
-    return scale, src
+    """Each section coordinate's cycle size from the bag's logs
+    (:func:`biped_control.cycle.cycle_size_of`): (scale, {coordinate: where it came from})."""
+    return cycle_size_of(log=rep.log, qlog=rep.qlog, dt_ns=rep.dt_ns, X=X)
 
 
 def cycle_stability(rep: Replay, model=None) -> dict:
