@@ -43,6 +43,10 @@ therefore works with
 * **symmetry**: the distance between the two sides' settled section states after
   mirroring; within the same ``tol`` of the cycle size in every coordinate the gait is
   symmetric (period 1 in the mirrored frame), else period 2.
+
+The headline (``max_multiplier_modulus``, per stride) is the stride map's; where a symmetric
+gait settled too late for a map per side (each needs its dimension + 3 states) it is the
+mirrored step map's largest modulus squared (``headline_map`` says which).
 """
 
 from __future__ import annotations
@@ -277,7 +281,7 @@ def analyse_cycle(*, t_ns: np.ndarray, X: np.ndarray, sides: Sequence[str], scal
         "transient_steps": None, "transient_time_s": None, "failing_coordinate": None,
         "stride": None, "max_multiplier_modulus": None, "stable": None,
         "spread": None, "spread_per_coordinate": None,
-        "symmetric": None, "asymmetry": None, "mirrored": None, "reason": None,
+        "symmetric": None, "asymmetry": None, "mirrored": None, "reason": None, "headline_map": None,
     }
     counts = {s: int(np.sum(sides == s)) for s in SIDES}
     if min(counts.values()) < min_tail:
@@ -361,4 +365,13 @@ def analyse_cycle(*, t_ns: np.ndarray, X: np.ndarray, sides: Sequence[str], scal
             mir["map"] = dict(mm.as_dict(names), fit_from_step=int(k_lin))
             mir["stride_equivalent_moduli"] = [float(abs(c) ** 2) for c in mm.multipliers]
     out["mirrored"] = mir
+    out["headline_map"] = "stride" if out["stride"] is not None else None
+    if out["stride"] is None and mir["map"] is not None:
+        # a symmetric gait settled too late for one map per side (each needs its dimension + 3
+        # states), but the mirrored step map uses every exchange: its multipliers squared are
+        # the stride's (module doc), so they are the headline, said so
+        mu = mir["map"]["max_modulus"]
+        out["headline_map"] = "mirrored"
+        out["max_multiplier_modulus"] = float(mu * mu)
+        out["stable"] = bool(mu * mu < 1.0)
     return out

@@ -71,17 +71,19 @@ assumptions:
   slip_damping_kf1: 0.0             # k_f1 of Eq. 14 [N s/m]; not given by the paper
 
 open_choices:
-  # Values: with these all five paper cases walk 30 s (32-38 exchanges) with the Heun integrator:
-  # the model card's "cases 4 and 5" set, then scans, combinations and a CMA-ES with the tiptoe
-  # stop (biped search, evaluation 15 of searchT, rounded to 4 decimals); docs/search.md.
+  # Values: with these all five paper cases walk 30 s (43-47 exchanges) with the Heun integrator
+  # and every walk settles onto its cycle (the section criterion of biped analyze): the model
+  # card's "cases 4 and 5" set, scans, combinations and CMA-ES searches (biped search; the last,
+  # searchS5, scored on walking and on settling, evaluation 27, its values as found: rounded to 4
+  # decimals, case 2 falls at 8.4 s -- the walking islands are that narrow); docs/search.md.
   q8_axis:
     value: roll
     choices: [twist, roll]          # twist: about the trunk axis z; roll: lateral, about y
   foot_length:
-    value: 0.2526
+    value: 0.25484843356380193
     range: [0.22, 0.28]             # heel to toe [m]
   ankle_offset:
-    value: 0.0571
+    value: 0.05819554156382337
     range: [0.04, 0.08]             # ankle ahead of the heel [m]
   psi_point:
     value: head_centre
@@ -90,13 +92,13 @@ open_choices:
     value: ankle
     choices: [toe, ankle, heel, contact_point]
   psi_reference_offset:
-    value: 0.1991
+    value: 0.24475619747016678
     range: [-0.1, 0.5]              # forward offset of psi's reference [m]
   psi_axes:
     value: world_parallel
     choices: [world_parallel, head_fixed]
   psi_reference_slide_time:
-    value: 0.3899
+    value: 0.43768393580644477
     range: [0.0, 0.6]               # T_ref: slide of psi's reference at an exchange [s]
   sign_t2: {value: 1, choices: [-1, 1]}
   sign_t3: {value: -1, choices: [-1, 1]}
@@ -105,19 +107,19 @@ open_choices:
   sign_t7: {value: 1, choices: [-1, 1]}
   sign_w8: {value: -1, choices: [-1, 1]}
   knee_stop:                        # knee hyperextension stop [rad]; null = off
-    value: 0.0616
+    value: 0.05619870384718864
     range: [-0.1, 0.1]
   knee_flexion_stop:                # knee flexion limit [rad] (flexion is negative: knee >= limit); null = off
     value: null
     range: [-2.6, -0.8]             # human knee flexion reaches about 2.3-2.5 rad
   tiptoe_stop:                      # support foot's rotation about its toe or heel from flat [rad]; null = off
-    value: 1.4508
+    value: 1.359294998486611
     range: [0.2, 2.5]               # a human toe-off ends near 1.0-1.2 rad (toe joint extension)
   hip_range:                        # hip range [extension, flexion] rad (thigh forward is +); null = off
     value: null
     range: [-0.6, 2.2]              # human: about -0.5 (extension) to 2.1 rad (flexion)
   ankle_range:                      # anatomical ankle range [low, high] rad; null = off
-    value: [-0.8467, 0.4497]
+    value: [-0.8437708749526079, 0.6381618986094155]
     range: [-1.0, 1.0]
   waist_range:                      # q8 range [low, high] rad; null = off
     value: null
@@ -126,30 +128,30 @@ open_choices:
     value: spring
     choices: [constraint, spring]
   stop_stiffness:
-    value: 1073.3
+    value: 296.18682704004243
     range: [200.0, 20000.0]         # N m/rad (spring stops)
   stop_damping:
-    value: 0.0536
+    value: 0.781044920112894
     range: [0.0, 200.0]             # N m s/rad (spring stops)
   exchange_requires_airborne:
     value: true
     choices: [false, true]
   min_step_time:
-    value: 0.1296
+    value: 0.12498632641044656
     range: [0.0, 0.5]               # s
   # Initial posture (model card: "upright with the free foot lifted; a step
   # stance; a small forward lean").  Anatomical angles, see docs/model.md.
   initial_free_hip:
-    value: 0.3356
+    value: 0.36661999162103576
     range: [0.0, 0.4]               # free thigh forward of the pelvis [rad]
   initial_free_knee:
-    value: -0.4001
+    value: -0.43087262498561046
     range: [-0.8, 0.0]              # free knee flexion is negative [rad]
   initial_free_ankle:
-    value: 0.3875
+    value: 0.39498027290447735
     range: [-0.4, 0.4]              # free foot relative to its shank [rad]
   initial_lean:
-    value: -0.0314
+    value: -0.03499347667620489
     range: [-0.1, 0.2]              # support ankle lean, positive forward [rad]
 
 initial_state:

@@ -238,3 +238,26 @@ def test_in_process_section_transient_is_the_bag_criterion(model, rng):
     # too few exchanges: no transient, and the reason says so
     sec = section_transient(exchanges=samples[:5], log=rep.log, qlog=rep.qlog, dt_ns=rep.dt_ns)
     assert sec.steps is None and 'fewer than 4 of each side' in sec.settling.message
+
+
+def test_a_symmetric_gait_too_short_for_the_stride_map_gets_the_mirrored_headline(model, rng):
+    """16 exchanges: 8 states per side, fewer than a 6-dimensional stride map needs (9), so no
+    map per side; the mirrored step map over all 16 gives the multipliers, and the headline
+    is its largest modulus squared (per stride), said so."""
+    from vla_biped.analysis.report import cycle_stability
+
+    D = np.diag(MIRROR)
+    J = _contraction(rng, 0.8)
+    _t, X, sides = alternating_walk(rng, J_left=J, J_right=D @ J @ D, x_left=X_LEFT, x_right=MIRROR * X_LEFT,
+                                    K=16, dev0=0.02)
+    st = cycle_stability(_fake_replay(X, sides), model)
+    assert st['stride'] is None and st['symmetric'] is True
+    mu = np.abs(np.linalg.eigvals(D @ J)).max()      # the mirrored step map is D J (stride: (D J)^2)
+    assert st['floquet']['map'] == 'mirrored' and st['headline_map'] == 'mirrored'
+    assert st['floquet']['max_modulus'] == pytest.approx(mu, abs=1e-6)
+    assert st['max_multiplier_modulus'] == pytest.approx(mu ** 2, abs=1e-6) and st['stable'] is True
+    # an asymmetric gait of the same length: no mirrored map, so no number
+    X2 = X.copy()
+    X2[np.array(sides) == 'right', :2] *= -1
+    st2 = cycle_stability(_fake_replay(X2, sides), model)
+    assert st2['floquet'] is None and st2['max_multiplier_modulus'] is None

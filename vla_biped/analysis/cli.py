@@ -70,8 +70,10 @@ def _stability_line(stab: dict) -> str:
         if sym else f"; asymmetric gait (fixed points {stab['asymmetry']['distance']:.3g} cycle sizes apart "
                     f"after mirroring, most in {stab['asymmetry']['largest']})")
     if stab.get("max_multiplier_modulus") is not None:
+        how = ("" if (stab.get("floquet") or {}).get("map") != "mirrored" else
+               " (from the mirrored step map, |mu|max^2: too few states per side for the stride map)")
         return (f"cycle: transient {stab['transient_steps']} step(s) ({stab['transient_time_s']:.2f} s), "
-                f"max |Floquet multiplier| {stab['max_multiplier_modulus']:.3f} over a stride "
+                f"max |Floquet multiplier| {stab['max_multiplier_modulus']:.3f} over a stride{how} "
                 f"({'stable' if stab['stable'] else 'unstable'}), spread {stab['spread']:.3g}{sym_txt}")
     extra = (f"transient {stab['transient_steps']} step(s) ({stab['transient_time_s']:.2f} s); "
              if stab.get("transient_steps") is not None else "")

@@ -46,7 +46,9 @@ x_1..x_K (K = steps) and their old support sides:
   same criterion with ``LINEAR_TOL`` = 50 %) on, in coordinates scaled by the cycle size and
   reduced to the directions the record excites (singular values above ``RANK_TOL`` of the
   largest); the headline (``floquet``, ``max_multiplier_modulus``) is the side with the
-  larger modulus, ``max_multiplier_modulus < 1`` a (locally) stable cycle;
+  larger modulus, ``max_multiplier_modulus < 1`` a (locally) stable cycle; where a symmetric
+  gait settled too late for a map per side (dimension + 3 states each), the headline is the
+  mirrored step map's (below), its largest modulus squared (``floquet.map`` says which);
 * symmetry: the states of right-support exchanges mirrored into the left-support frame
   (:func:`mirror_map`: the model's left/right reflection, q8 and q10 sign-flipped, the arms
   swapped); the distance between the two sides' fixed points decides whether the gait is
@@ -302,7 +304,19 @@ def cycle_stability(rep: Replay, model=None) -> dict:
     if stride is not None:
         out["floquet"] = {k: stride[k] for k in ("multipliers", "moduli", "max_modulus", "residual", "n_pairs",
                                                    "dimension", "fit_from_step", "side", "fit")}
+        out["floquet"]["map"] = "stride"
         out["fixed_point"] = stride["fixed_point"]
+    elif res.get("headline_map") == "mirrored":
+        mm = res["mirrored"]["map"]
+        # the mirrored step map's multipliers mu; over a stride they are mu^2
+        out["floquet"] = {k: mm[k] for k in ("multipliers", "moduli", "max_modulus", "residual", "n_pairs",
+                                             "dimension", "fit_from_step")}
+        out["floquet"].update(map="mirrored", stride_equivalent_moduli=res["mirrored"]["stride_equivalent_moduli"],
+                              fit="affine least squares y_{k+1} = A y_k + b over every exchange, the right-support "
+                                  "states mirrored into the left-support frame (a symmetric gait: period 1), "
+                                  "scaled by the cycle size and reduced to the excited directions; too few states "
+                                  "per side for the stride map; over a stride the multipliers are mu^2")
+        out["fixed_point"] = mm["fixed_point"]
     return out
 
 
