@@ -53,7 +53,8 @@ class ExchangeSample:
 
 
 def section_of(exchanges: Sequence[ExchangeSample]):
-    """(exchange times [ns] (K,), section states X (K, len(SECTION)), old support sides (K,))."""
+    """(exchange times [ns] (K,), section states X (K, len(SECTION)), old support sides (K,)).
+    Any records with ``t_ns``, ``side``, ``q``, ``qd`` serve (a bag's ``ExchangeState`` too)."""
     t = np.array([x.t_ns for x in exchanges], dtype=np.int64)
     X = np.array([[(x.qd if rate else x.q)[i] for _n, i, rate in SECTION] for x in exchanges],
                  dtype=float).reshape(len(exchanges), len(SECTION))

@@ -4,7 +4,8 @@
 
 The N best-scored candidates of a ``biped search`` trace that kept all five cases up over
 their horizon are walked 30 s on cases 1-5 by ``scripts/combo.py`` (one row per candidate and
-case, named by the candidate's evaluation number; ``settle_s`` is when the step times settled).
+case, named by the candidate's evaluation number, with combo.py's columns: ``settle_s`` when the step
+times settled, ``cycle_s`` and ``cycle_excess`` the section criterion of ``biped analyze``).
 """
 from __future__ import annotations
 

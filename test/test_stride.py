@@ -229,7 +229,7 @@ def test_in_process_section_transient_is_the_bag_criterion(model, rng):
     for XX in (X, X + scatter):       # settled; a swing hip that scatters by half its cycle size
         rep = _fake_replay(XX, sides)
         st = cycle_stability(rep, model)
-        samples = [ExchangeSample(t_ns=x.t_ns, side=x.root.side, q=x.q, qd=x.qd) for x in rep.exchanges]
+        samples = [ExchangeSample(t_ns=x.t_ns, side=x.side, q=x.q, qd=x.qd) for x in rep.exchanges]
         sec = section_transient(exchanges=samples, log=rep.log, qlog=rep.qlog, dt_ns=rep.dt_ns)
         assert sec.steps == st['transient_steps']
         assert sec.time_s == st['transient_time_s']

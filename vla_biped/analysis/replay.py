@@ -167,6 +167,11 @@ class ExchangeState:
     q: np.ndarray
     qd: np.ndarray
 
+    @property
+    def side(self) -> str:
+        """The old support side, as :class:`biped_control.cycle.ExchangeSample` has it."""
+        return self.root.side
+
 
 @dataclass
 class Replay:

@@ -77,8 +77,8 @@ from biped_control.plots import pyplot
 from biped_control.walk import settle_time
 from biped_sim.plant import EnergyBooks
 
-from biped_control.cycle import (LINEAR_TOL, MIN_TAIL, RANK_TOL, SECTION, SECTION_UNITS, TRANSIENT_TOL,
-                                 cycle_size_of)
+from biped_control.cycle import (LINEAR_TOL, MIN_TAIL, RANK_TOL, SECTION, SECTION_NAMES, SECTION_UNITS,
+                                 TRANSIENT_TOL, cycle_size_of, section_of)
 from biped_control.floquet import analyse_cycle
 from .replay import LOG_COLS, Replay
 
@@ -191,11 +191,9 @@ def run_notes(rep: Replay) -> List[str]:
 
 
 def section_states(rep: Replay):
-    """(exchange times [ns] (K,), section states X (K, len(SECTION)), old support sides (K,))."""
-    t = np.array([x.t_ns for x in rep.exchanges], dtype=np.int64)
-    X = np.array([[(x.qd if rate else x.q)[i] for _n, i, rate in SECTION] for x in rep.exchanges],
-                 dtype=float).reshape(len(rep.exchanges), len(SECTION))
-    return t, X, [x.root.side for x in rep.exchanges]
+    """(exchange times [ns] (K,), section states X (K, len(SECTION)), old support sides (K,))
+    of the bag's exchanges (:func:`biped_control.cycle.section_of`)."""
+    return section_of(rep.exchanges)
 
 
 def mirror_map(model):
@@ -263,7 +261,7 @@ def cycle_stability(rep: Replay, model=None) -> dict:
         model = load()
     t, X, sides = section_states(rep)
     K = len(X)
-    names = [n for n, _i, _r in SECTION]
+    names = list(SECTION_NAMES)
     out: Dict[str, object] = {
         "section": names,
         "section_definition": "state at each support exchange before re-rooting (/gait/exchange_state), tree "
@@ -402,7 +400,7 @@ def cycle_plot(rep: Replay, stab: dict, path):
     sides = np.asarray(sides)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.5, 3.8))
     k0 = stab.get("transient_steps")
-    names = [n for n, _i, _r in SECTION]
+    names = list(SECTION_NAMES)
     marker = {"left": "o", "right": "^"}
     if len(X):
         for s in ("left", "right"):
