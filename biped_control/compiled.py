@@ -91,8 +91,23 @@ def reference_k(q, W_p_root, t, t2, W_start, p, iv, ref_off, WR, Wp, out):
 def combined_torque_k(kt, q, W_p_root, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                       head_off, ref_off, ws, WR, Wp, row, tau):
     """tau (n,) of Eq. 24 into ``tau``; the true head pose from the state (ideal vision)."""
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, WR, Wp)
     head = np.empty(3)
-    kinematic_head_k(kt, q, W_p_root, head_body, head_off, ws, WR, Wp, head)
+    combined_torque_frames_k(kt, q, W_p_root, t, t2, W_start, support_right, free_floating, p, iv, head_body,
+                             head_off, ref_off, WR, Wp, row, tau, head)
+
+
+@nb.njit(**_JIT)
+def combined_torque_frames_k(kt, q, W_p_root, t, t2, W_start, support_right, free_floating, p, iv, head_body,
+                             head_off, ref_off, WR, Wp, row, tau, head):
+    """:func:`combined_torque_k` with the world frames of ``q`` (root at the origin) given in
+    WR, Wp, as the plant's step leaves them (``biped_sim.contact.frames_at``): the
+    closed loop computes the kinematics of a state once for the plant and the controller.
+    ``head`` (3,): scratch, left holding the true head point [m, world]."""
+    point_world(WR, Wp, head_body, head_off, head)
+    for r in range(3):
+        head[r] += W_p_root[r]
     torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                      head_off, ref_off, WR, Wp, row, tau)
 

@@ -29,7 +29,7 @@ from biped_sim.model import Model
 from biped_sim.plant import Plant
 
 from .cycle import ExchangeSample
-from .compiled import combined_torque_est_k, combined_torque_k, kinematic_head_k, tree_points
+from .compiled import combined_torque_est_k, combined_torque_frames_k, kinematic_head_k, tree_points
 from .core import ControllerCore
 from .params import ControlParams
 
@@ -93,25 +93,33 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
     n = q.shape[0]
     dt = dt_ns * 1e-9
     W_start = ctl[1:4]
+    cw = sc.cw
     head_kin = np.empty(3)
+    head = np.empty(3)
     for k in range(n_steps):
         t_ns = t0_ns + k * dt_ns
         t = t_ns * 1e-9
         free_floating = mode[C.M_CT] == 0 and mode[C.M_CH] == 0
         if vmode == 0:
-            combined_torque_k(kt, q, W_p_root, t, ctl[0], W_start, support_right, free_floating, p, iv,
-                              head_body, head_off, ref_off, ws, WR, Wp, row, tau)
+            # the state's frames, as the last step left them (computed here at a chunk's
+            # start), serve the controller, the log and the step's first stage alike
+            C.frames_at(kt, q, ws, cw)
+            combined_torque_frames_k(kt, q, W_p_root, t, ctl[0], W_start, support_right, free_floating, p, iv,
+                                     head_body, head_off, ref_off, cw.WR, cw.Wp, row, tau, head)
         else:
             for j in range(n):
                 qc[j] = q[j]
             qc[0] = 0.0
+            # the controller's frames are of its own coordinates (its own WR, Wp; ws.R, ws.ph
+            # are overwritten, so the plant's frames are stale)
             combined_torque_est_k(kt, qc, vW, vmode, vc, t, ctl[0], W_start, support_right, free_floating, p,
                                   iv, head_body, head_off, ref_off, ws, WR, Wp, row, tau, head_kin)
+            cw.fvalid[0] = 0
             # the log is of the true state
-            _joint_transforms(kt, q, ws.R, ws.ph)
-            world_frames(kt, ws, WR, Wp)
-        # log the state at the start of the period (frames are current from the controller)
-        log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n)
+            C.frames_at(kt, q, ws, cw)
+        # log the state at the start of the period
+        log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, cw.WR, cw.Wp, log,
+                 log_n)
         evn[0] = 0
         code, used = C.advance(kt, geo, hs, tau, dt, sc)
         for e in range(evn[0]):

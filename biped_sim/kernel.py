@@ -33,7 +33,7 @@ from .tree import KinematicTree
 KTree = namedtuple("KTree", "parent jtype axis p_hat mass com inertia damping gravity")
 Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked")
 
-_JIT = dict(cache=True, fastmath=False, nogil=True)
+_JIT = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 
 
 def pack(tree: KinematicTree) -> KTree:

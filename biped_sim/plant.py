@@ -243,6 +243,7 @@ class Plant:
         self._sc = C.scratch(model.tree(root).n)
         self.modes = C.Modes(self._hs.mode)   # the contact mode by name
         self._pending_exchange = False
+        self._event_fields: dict = {}       # _decode_event's (kind, arg, root) -> fields
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
         self._set_root(root, q, qd, W_p_root)
         # the airborne rule counts from the start too: the free foot must first clear the floor
@@ -320,11 +321,15 @@ class Plant:
     def integrator_stats(self) -> dict:
         """The step-size control over the run (``simulation.substep_tolerance``): intervals
         halved and steps' intervals that ended shortened, the largest error estimate of a full
-        interval [rad/s, m/s] and how many full intervals exceeded 1e-3, 1e-2, 1e-1 and 1."""
+        interval [rad/s, m/s] and how many full intervals exceeded 1e-3, 1e-2, 1e-1 and 1; and
+        the step's work over the run: contact solves (dynamics stages: the scheme's stages per
+        interval, plus the force checks' and impacts' re-solves and the event location's
+        re-integrations) and event-function evaluations."""
         st = self._sc.cw.stats
         return {"halvings": int(st[C.ST_HALVINGS]), "shortened_intervals": int(st[C.ST_SHORT]),
                 "max_error_estimate": float(st[C.ST_MAX_ERR]),
-                "intervals_over": {f"{lim:g}": int(st[C.ST_OVER + b]) for b, lim in enumerate((1e-3, 1e-2, 1e-1, 1.0))}}
+                "intervals_over": {f"{lim:g}": int(st[C.ST_OVER + b]) for b, lim in enumerate((1e-3, 1e-2, 1e-1, 1.0))},
+                "contact_solves": int(st[C.ST_STAGES]), "event_evaluations": int(st[C.ST_EVALS])}
 
     def contact_forces(self) -> dict:
         """Forces at the start of the last step [N]: support normal/tangential, its heel/toe
@@ -468,7 +473,17 @@ class Plant:
             self.events.append(self._decode_event(int(t_ns), int(kind), int(arg)))
 
     def _decode_event(self, t_ns: int, kind: int, arg: int) -> Event:
-        """The one decoder of a kernel event (``C.EVENT_NAMES``) into an :class:`Event`."""
+        """The one decoder of a kernel event (``C.EVENT_NAMES``) into an :class:`Event`.
+        What it says depends on the kind, its argument and the root only, so it is worked
+        out once per such triple (a walk meets a few dozen, hundreds of times each)."""
+        key = (kind, arg, self.root)
+        fields = self._event_fields.get(key)
+        if fields is None:
+            fields = self._event_fields[key] = self._event_text(kind, arg)
+        return Event(t_ns, *fields)
+
+    def _event_text(self, kind: int, arg: int) -> tuple[str, str, str]:
+        """(kind name, side, detail) of a kernel event met with the current root."""
         name = C.EVENT_NAMES.get(kind, str(kind))
         side = self.root.side if name.startswith("support") else other(self.root.side)
         detail = ""
@@ -484,7 +499,7 @@ class Plant:
             detail = self.root.pivot
         elif name == "inconsistent_contact":
             detail = C.INCONSISTENT_DETAIL[arg]
-        return Event(t_ns, name, side, detail)
+        return name, side, detail
 
     def _exchange_allowed(self, t_ns: int) -> bool:
         last = self.exchange_times_ns[-1] if self.exchange_times_ns else 0

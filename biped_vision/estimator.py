@@ -40,7 +40,7 @@ import numpy as np
 from .camera import CameraRig, Target, as_rotation, as_vector3, default_target, simulate_frame
 from .errors import FrameTimingError, VisionConfigError, VisionInputError
 
-_JIT = dict(cache=True, fastmath=False, nogil=True)
+_JIT = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 
 # Kernel status codes.
 _CONVERGED, _MAX_ITER, _BEHIND, _SINGULAR, _STALLED = 0, 1, 2, 3, 4

@@ -67,3 +67,19 @@ def test_unknown_integrator_is_a_config_error():
     text = model_yaml(load().config).replace("integrator: heun", "integrator: leapfrog")
     with pytest.raises(ConfigError, match="leapfrog"):
         config_from_text(text)
+
+
+STAGES = {"rk4": 4, "heun": 2, "semi_implicit_euler": 1}
+
+
+@pytest.mark.parametrize("integrator", sorted(STAGES))
+def test_work_counts_are_the_schemes_stages(integrator):
+    """``Plant.integrator_stats`` counts the step's work: on the smooth flow (no event, no
+    transition) a period costs the scheme's stages in contact solves and one evaluation of
+    the event functions (at its end; the start's are the last period's, cached), plus one
+    for the very first start state."""
+    p = _run(integrator, 200_000)
+    st = p.integrator_stats()
+    periods = T_NS // 200_000
+    assert st["contact_solves"] == STAGES[integrator] * periods, st
+    assert st["event_evaluations"] == periods + 1, st

@@ -182,9 +182,16 @@ def _walk(model: Model, quick: bool) -> dict:
         cfg = _with_integrator(model.config, integ)
         sfx = _suffix(model.config, integ)
         run_walk(WalkSpec(case=4, duration_s=0.05), cfg=cfg)  # compile / load the cache
-        s, _ = run_walk(WalkSpec(case=4, duration_s=dur), cfg=cfg)
+        s, res = run_walk(WalkSpec(case=4, duration_s=dur), cfg=cfg)
         out[f"walk_real_time_factor{sfx}"] = round(s["real_time_factor"], 3)
         out[f"walk_fell{sfx}"] = s["fell"]
+        # what a period costs: its wall time and the step's work (contact solves and
+        # event-function evaluations per period, biped_sim.plant.Plant.integrator_stats)
+        periods = max(res.plant.t_ns // res.plant.dt_ns, 1)
+        work = res.plant.integrator_stats()
+        out[f"walk_us_per_period{sfx}"] = round(s["wall_time_s"] / periods * 1e6, 2)
+        out[f"walk_contact_solves_per_period{sfx}"] = round(work["contact_solves"] / periods, 3)
+        out[f"walk_event_evaluations_per_period{sfx}"] = round(work["event_evaluations"] / periods, 3)
         with tempfile.TemporaryDirectory() as d:
             path = Path(d) / "model.yaml"
             from biped_sim.model_text import model_yaml

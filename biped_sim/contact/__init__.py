@@ -43,9 +43,9 @@ module             stage
 """
 
 from .advance import advance
-from .frames import point_bias_acc, point_jac_row, point_world, world_frames
+from .frames import frames_at, point_bias_acc, point_jac_row, point_world, world_frames
 from .impact import impact
-from .layout import (ST_HALVINGS, ST_LEN, ST_MAX_ERR, ST_OVER, ST_SHORT, AIR, B_CON, B_FRIC, B_IMPACT, B_INPUT, B_LEN, B_PULLI, B_PULLMIN, B_PULLT, B_STOP,
+from .layout import (ST_EVALS, ST_HALVINGS, ST_LEN, ST_STAGES, ST_MAX_ERR, ST_OVER, ST_SHORT, AIR, B_CON, B_FRIC, B_IMPACT, B_INPUT, B_LEN, B_PULLI, B_PULLMIN, B_PULLT, B_STOP,
                      B_STOPIMP, B_VISC, EV_FREE_SLIP, EV_FREE_STICK, EV_INCONSISTENT, EV_LIFTOFF,
                      EV_STOP_HIT, EV_STOP_RELEASE, EV_SUP_FLAT, EV_SUP_POINT, EV_SUP_PRESS, EV_SUP_PULL,
                      EV_SUP_SLIP, EV_SUP_STICK, EV_TOUCHDOWN, EVBUF, EVENT_NAMES, F_FSLIPC, F_FSUP, F_LEN,
@@ -64,7 +64,7 @@ from .solve import stage
 from .state import HybridState, Modes, Scratch, scratch
 
 __all__ = [
-    "advance", "impact", "stage", "free_set", "world_frames", "point_world", "point_jac_row", "point_bias_acc",
+    "advance", "impact", "stage", "free_set", "world_frames", "frames_at", "point_world", "point_jac_row", "point_bias_acc",
     "Geo", "CWork", "cworkspace", "HybridState", "Scratch", "scratch", "Modes",
     "AIR", "STICK", "SLIP",
     "M_Y1", "M_Q1", "M_SS", "M_CT", "M_CH", "M_FT", "M_FS", "M_AP", "M_AIRBORNE", "M_JUSTLEFT", "M_PULL",
@@ -78,7 +78,7 @@ __all__ = [
     "EV_TOUCHDOWN", "EV_LIFTOFF", "EV_FREE_SLIP", "EV_FREE_STICK", "EV_SUP_POINT", "EV_SUP_FLAT", "EV_SUP_SLIP",
     "EV_SUP_STICK", "EV_STOP_HIT", "EV_STOP_RELEASE", "EV_INCONSISTENT", "EV_SUP_PULL", "EV_SUP_PRESS",
     "INCONSISTENT_DETAIL", "INC_NO_FREE_MODE", "INC_CYCLE", "INC_SLIP_BLEW_UP", "INC_ILL_POSED_SLIP", "INC_ZENO",
-    "ST_HALVINGS", "ST_SHORT", "ST_MAX_ERR", "ST_OVER", "ST_LEN",
+    "ST_HALVINGS", "ST_SHORT", "ST_STAGES", "ST_EVALS", "ST_MAX_ERR", "ST_OVER", "ST_LEN",
     "ZENO_EVENTS", "EVENT_NAMES", "EVBUF",
     "R_DONE", "R_EXCHANGE", "R_REPIVOT", "R_SUP_LIFTOFF", "R_FALL_LINK", "R_FALL_HEAD", "R_NONFINITE", "R_SINGULAR",
     "R_EVENTS",

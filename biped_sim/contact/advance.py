@@ -7,10 +7,10 @@ import math
 
 import numba as nb
 
-from ..kernel import _JIT, _joint_transforms
+from ..kernel import _JIT
 from .checks import _force_checks, _note_releases, _pull_books
 from .events import _cache_hit, _cache_store, _event_values, _fall_check, _hermite_root, _touchdown_root
-from .frames import world_frames
+from .frames import frames_at
 from .impact import _hold, _lock_support, _stick_support, impact
 from .integrate import _integrate_rest, _stage_powers
 from .layout import (A_BASE, A_D0, A_D1, A_G0, A_G1, A_G1END, A_GDP, A_GP, A_K1Q, A_K1V, A_KQ, A_KV, A_P1,
@@ -299,6 +299,5 @@ def advance(kt, geo, hs, tau, dt, sc):
         _note_releases(ct0, ch0, mode, ev, evn, t)
     if dt - t > 1e-15:
         return R_EVENTS, t
-    _joint_transforms(kt, q, ws.R, ws.ph)
-    world_frames(kt, ws, cw.WR, cw.Wp)
+    frames_at(kt, q, ws, cw)
     return _fall_check(kt, geo, cw, fs[FS_ROOTZ]), t

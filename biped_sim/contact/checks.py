@@ -10,7 +10,7 @@ import numba as nb
 
 from ..kernel import _JIT
 from .events import _resting_and_pressing
-from .frames import world_frames
+from .frames import frames_at
 from .impact import _lock_support, _stick_support, impact
 from .layout import (B_PULLI, B_PULLMIN, B_PULLT, EV_FREE_SLIP, EV_FREE_STICK, EV_INCONSISTENT, EV_LIFTOFF,
                      EV_STOP_RELEASE, EV_SUP_FLAT, EV_SUP_POINT, EV_SUP_PRESS, EV_SUP_PULL, EV_SUP_SLIP,
@@ -36,7 +36,7 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
     if mode[M_HOLD] == 1:
         return False, R_DONE
     free_buf, tau, books = free_buf_tau
-    world_frames(kt, ws, cw.WR, cw.Wp)
+    frames_at(kt, q, ws, cw)
     rootz = fs[FS_ROOTZ]
     if mode[M_Q1] == 1:
         other = 1 if geo.pivot_is_toe else 0
@@ -54,7 +54,7 @@ def _force_checks(geo, mode, fs, F, ev, evn, t, kt, q, qd, ws, cw, free_buf_tau)
         found = _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf, tau)
         # the candidates' stages overwrote the workspace: recompute this state's stage
         stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf)
-        world_frames(kt, ws, cw.WR, cw.Wp)
+        frames_at(kt, q, ws, cw)
         if not found:
             _record(ev, evn, EV_INCONSISTENT, INC_NO_FREE_MODE, t)
             F = cw.forces

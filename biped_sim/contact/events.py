@@ -9,10 +9,10 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..kernel import _JIT, _joint_transforms
-from .frames import _point_zv, point_bias_acc, point_jac_row, point_world, world_frames
-from .layout import (A_CHKZV, A_EVZV, FS_ROOTZ, G_FREE, G_FREE_SLIP, G_SUP_POINT, G_SUP_SLIP, M_AP, M_CT,
-                     M_FS, M_Q1, M_SS, M_Y1, N_EVCAND, R_DONE, R_FALL_HEAD, R_FALL_LINK, _free_slipping)
+from ..kernel import _JIT
+from .frames import _point_zv, frames_at, point_bias_acc, point_jac_row, point_world
+from .layout import (A_CHKZV, A_EVZV, A_FALLP, FS_ROOTZ, G_FREE, G_FREE_SLIP, G_SUP_POINT, G_SUP_SLIP, M_AP, M_CT,
+                     M_FS, M_Q1, M_SS, M_Y1, N_EVCAND, R_DONE, R_FALL_HEAD, R_FALL_LINK, ST_EVALS, _free_slipping)
 from .stops import stop_event_values
 
 
@@ -21,8 +21,8 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
     """Event functions g (they cross from >= 0 to < 0 at the event), derivatives gd, kind flag
     (is_pos 1: a position, located on the Hermite interpolant; 0: a velocity, linearly),
     in the slots G_* (np.inf where the event cannot happen in this mode)."""
-    _joint_transforms(kt, q, ws.R, ws.ph)
-    world_frames(kt, ws, cw.WR, cw.Wp)
+    cw.stats[ST_EVALS] += 1.0
+    frames_at(kt, q, ws, cw)
     rootz = fs[FS_ROOTZ]
     zv = cw.adv[A_EVZV, :3]
     for c in range(N_EVCAND):
@@ -111,7 +111,7 @@ def _touchdown_root(g0, d0, g1, d1, h):
 def _fall_check(kt, geo, cw, rootz):
     """R_FALL_LINK if a link point other than a sole point is below the floor, R_FALL_HEAD
     if the head top is below the configured height, else R_DONE.  Frames in cw."""
-    P = np.empty(3)
+    P = cw.adv[A_FALLP, :3]
     for c in range(geo.check_body.shape[0]):
         point_world(cw.WR, cw.Wp, geo.check_body[c], geo.check_off[c], P)
         if P[2] + rootz < 0.0:

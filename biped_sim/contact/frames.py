@@ -3,10 +3,43 @@ velocities and accelerations (world axes, the tree's ground frame at the origin)
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 
-from ..kernel import _JIT
+from ..kernel import _JIT, _joint_transforms
 from .layout import A_AROW, A_VROW, A_ZP, A_ZROW
+
+
+@nb.njit(**_JIT)
+def frames_at(kt, q, ws, cw):
+    """The joint transforms (ws.R, ws.ph) and world frames (cw.WR, cw.Wp) of ``q`` (n,).
+
+    They are a function of q alone (the tree is fixed for a workspace: a re-rooting makes new
+    ones), so they are computed only when q differs, bit for bit (the sign of a zero
+    included), from the coordinates they were last computed for (cw.fq): a period's start
+    state needs them for the controller, the first contact solve, the force checks and the
+    fall check of the step before, and computing them once gives the same numbers as every
+    time.  Every stage of the contact step takes its frames from here, so nothing else may
+    write those four arrays.
+    """
+    n = q.shape[0]
+    fq = cw.fq
+    if cw.fvalid[0] == 1:
+        same = True
+        for i in range(n):
+            a = q[i]
+            b = fq[i]
+            if a != b or math.copysign(1.0, a) != math.copysign(1.0, b):
+                same = False
+                break
+        if same:
+            return
+    _joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, cw.WR, cw.Wp)
+    for i in range(n):
+        fq[i] = q[i]
+    cw.fvalid[0] = 1
 
 
 @nb.njit(**_JIT)

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..kernel import _JIT, _chol, _chol_solve, _joint_transforms, _mass_matrix
-from .frames import _point_vel, _point_zv, point_jac_row, point_world, world_frames
+from ..kernel import _JIT, _chol, _chol_solve, _mass_matrix
+from .frames import _point_vel, _point_zv, frames_at, point_jac_row, point_world
 from .layout import (A_CHKZV, A_VROW, AIR, B_IMPACT, B_STOPIMP, EV_SUP_STICK, FS_ANCHOR, FS_ROOTZ, LOCK_Y1,
                      M_AP, M_CH, M_CT, M_FS, M_FT, M_HOLD, M_Q1, M_SLIPBLOCK, M_STOP, M_Y1, NO_LOCK, NO_POINT,
                      NO_STOP, ROW_LOCK, ROW_NORMAL, ROW_STOP, ROW_TANGENT, SLIP, STICK, TANG_FORCE_STICK,
@@ -34,9 +34,8 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
     n = q.shape[0]
     nf = free_set(mode, n, free_buf)
     free = free_buf[:nf]
-    _joint_transforms(kt, q, ws.R, ws.ph)
+    frames_at(kt, q, ws, cw)
     _mass_matrix(kt, ws)
-    world_frames(kt, ws, cw.WR, cw.Wp)
     KE0 = 0.0
     for i in range(n):
         for j in range(n):
@@ -178,8 +177,7 @@ EV_SUP_PULL, EV_SUP_PRESS = 12, 13
 @nb.njit(**_JIT)
 def _both_free_points_down(kt, geo, q, qd, fs, ws, cw):
     """Both free sole points on the floor (within 1e-6 m), neither separating (z_dot <= 1e-9)."""
-    _joint_transforms(kt, q, ws.R, ws.ph)
-    world_frames(kt, ws, cw.WR, cw.Wp)
+    frames_at(kt, q, ws, cw)
     zv = cw.adv[A_CHKZV, :3]
     for pt in range(2):
         _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, fs[FS_ROOTZ], zv)

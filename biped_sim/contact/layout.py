@@ -120,7 +120,9 @@ MAX_SHORT_PASSES = 64
 #: slots of cw.stats: halvings, shortened intervals, the largest error estimate seen
 #: [rad/s, m/s], and the counts of intervals whose estimate exceeded 1e-3, 1e-2, 1e-1, 1
 (ST_HALVINGS, ST_SHORT, ST_MAX_ERR, ST_OVER) = 0, 1, 2, 3
-ST_LEN = ST_OVER + 4
+#: and the work counts: contact solves (stage calls) and event-function evaluations
+ST_STAGES, ST_EVALS = ST_OVER + 4, ST_OVER + 5
+ST_LEN = ST_OVER + 6
 
 # rows of the scratch cw.adv, each owned by one user so that nothing a caller holds is
 # overwritten by a helper it calls
@@ -135,14 +137,15 @@ A_AROW = 29                                         # frames._point_acc
 A_EVZV = 30                                         # events._event_values
 A_CHKZV = 31                                        # _resting_and_pressing, _both_free_points_down
 A_BASE, A_G1END = 32, 33                            # advance(): event floors, end values (cache)
-A_ROWS = 34
+A_RWP, A_FCZV, A_FALLP = 34, 35, 36                 # solve._assemble_rows, modes._free_consistent, events._fall_check
+A_ROWS = 37
 
 Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
                         "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
                         "fall_head_z need_airborne clearance stop_k stop_c rooted integrator sub_tol",
                  defaults=(False, 0, 0.0))  # the plant always sets these from simulation.*
 CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y stats")
+                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y stats fq fvalid")
 
 
 def cworkspace(n: int) -> CWork:
@@ -159,7 +162,9 @@ def cworkspace(n: int) -> CWork:
                  vis=np.zeros((MAX_VISITED, MODE_LEN), dtype=np.int64), visn=np.zeros(1, dtype=np.int64),
                  S=z((MAX_ROWS + 1, MAX_ROWS + 1)), Y=z(n),
                  # the step-size control's counts (ST_* below), kept over the run
-                 stats=z(ST_LEN))
+                 stats=z(ST_LEN),
+                 # the coordinates ws.R/ph and WR/Wp were last computed for (frames.frames_at)
+                 fq=z(n), fvalid=np.zeros(1, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- mode accessors

@@ -8,9 +8,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..kernel import _JIT, _joint_transforms
-from .frames import _point_acc, _point_zv, point_world, world_frames
-from .layout import (F_FSLIPC, F_LN, F_LT, FS_ANCHOR, FS_ROOTZ, M_AP, M_CH, M_CT, M_FS, M_FT, M_HOLD,
+from ..kernel import _JIT
+from .frames import _point_acc, _point_zv, frames_at, point_world
+from .layout import (A_FCZV, F_FSLIPC, F_LN, F_LT, FS_ANCHOR, FS_ROOTZ, M_AP, M_CH, M_CT, M_FS, M_FT, M_HOLD,
                      M_JUSTLEFT, M_SLIPBLOCK, MAX_VISITED, SLIP, SLIP_C_MIN, STICK, TOL_F, _free_contact)
 from .solve import stage
 
@@ -22,7 +22,7 @@ def _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
     stay in the static cone, a slip that starts from rest must accelerate along its
     sign, and a released point lying on the floor must not accelerate into it."""
     rootz = fs[FS_ROOTZ]
-    zv = np.empty(3)
+    zv = cw.adv[A_FCZV, :3]
     nsum = 0.0
     for pt in range(2):
         if mode[M_CT + pt] == 1:
@@ -96,8 +96,7 @@ def _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf, tau):
                 if tstate == 0:
                     mode[M_FT] = STICK
                     if save[M_FT] != STICK or save[M_AP] != mode[M_AP] or (save[M_CT] + save[M_CH]) == 0:
-                        _joint_transforms(kt, q, ws.R, ws.ph)
-                        world_frames(kt, ws, cw.WR, cw.Wp)
+                        frames_at(kt, q, ws, cw)
                         point_world(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[mode[M_AP]], Pw)
                         fs[FS_ANCHOR] = Pw[1]
                 else:
@@ -107,7 +106,7 @@ def _select_free_mode(kt, geo, q, qd, mode, fs, ws, cw, free_buf, tau):
                 mode[M_FT] = 0
             if not stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
                 continue
-            world_frames(kt, ws, cw.WR, cw.Wp)
+            frames_at(kt, q, ws, cw)
             if _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, cw.forces):
                 return True
             fs[FS_ANCHOR] = anchor0

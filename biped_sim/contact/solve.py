@@ -5,13 +5,12 @@ package docstring), by Cholesky of M on the free coordinates and a small dense s
 from __future__ import annotations
 
 import numba as nb
-import numpy as np
 
-from ..kernel import _JIT, _bias, _chol, _chol_solve, _joint_transforms, _mass_matrix
-from .frames import _point_vel, point_bias_acc, point_jac_row, point_world, world_frames
-from .layout import (F_FSLIPC, F_FSUP, F_LEN, F_LN, F_LT, F_NHEEL, F_NSUP, F_NTOE, F_PCON, F_PFRIC, F_PSTOP,
+from ..kernel import _JIT, _bias, _chol, _chol_solve, _mass_matrix
+from .frames import _point_vel, frames_at, point_bias_acc, point_jac_row, point_world
+from .layout import (A_RWP, F_FSLIPC, F_FSUP, F_LEN, F_LN, F_LT, F_NHEEL, F_NSUP, F_NTOE, F_PCON, F_PFRIC, F_PSTOP,
                      F_SLIPC, F_STOP, F_TAU1, FS_ANCHOR, FS_ROOTZ, M_AP, M_CH, M_CT, M_FS, M_FT, M_Q1, M_SS,
-                     M_Y1, NO_POINT, NO_STOP, ROW_NORMAL, ROW_STOP, ROW_TANGENT, SLIP, STICK, _free_contact,
+                     M_Y1, NO_POINT, NO_STOP, ROW_NORMAL, ROW_STOP, ROW_TANGENT, SLIP, ST_STAGES, STICK, _free_contact,
                      _free_slipping, free_set)
 from .stops import stop_forces, stop_rows
 
@@ -66,7 +65,7 @@ def _assemble_rows(kt, geo, q, mode, fs, ws, cw, with_bias, stick_attempt, new_p
     ct = mode[M_CT] == 1 or new_pt == 0
     ch = mode[M_CH] == 1 or new_pt == 1
     stick = stick_attempt or mode[M_FT] == STICK
-    Pw = np.empty(3)
+    Pw = cw.adv[A_RWP, :3]
     for pt in range(2):
         if not (ct if pt == 0 else ch):
             continue
@@ -139,9 +138,10 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     Returns False if M restricted to the free coordinates, or the contact system, is singular.
     """
     n = q.shape[0]
+    cw.stats[ST_STAGES] += 1.0
     nf = free_set(mode, n, free_buf)
     free = free_buf[:nf]
-    _joint_transforms(kt, q, ws.R, ws.ph)
+    frames_at(kt, q, ws, cw)
     _bias(kt, q, qd, 1.0, ws)
     _mass_matrix(kt, ws)
     F = cw.forces
@@ -149,7 +149,6 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
         F[i] = 0.0
     m = 0
     if _free_contact(mode) or geo.n_stops > 0:
-        world_frames(kt, ws, cw.WR, cw.Wp)
         m = _assemble_rows(kt, geo, q, mode, fs, ws, cw, True, False, NO_POINT, NO_STOP)
     alpha = geo.alpha
     sup_slip = mode[M_Y1] == 1
