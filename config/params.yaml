@@ -21,13 +21,15 @@ plant:
     tf_decimation: 50          # /tf every 50 periods (100 Hz)
     contact_decimation: 10     # /contact/* every 10 periods (500 Hz)
     energy_decimation: 50      # /energy every 50 periods (100 Hz), and at the end
+    clock_decimation: 5        # /clock every 5 periods (1 kHz), and before any event / on-change message
+    ground_truth_decimation: 50  # /head_pose/ground_truth every 50 periods (100 Hz); 1 for head_source vision
 
 controller:
   ros__parameters:
     case: 4                    # paper case 1-5 (0 = explicit gains kpz and d)
     kpz: -1.0                  # [N/m] Visual Lifting gain Kp_z (-1 = the case's)
     d: -1.0                    # feedforward gain D (-1 = the case's)
-    head_source: vision        # vision (/head_pose of each state) | estimate (camera: newest estimate) | state
+    head_source: state         # state (ideal vision: the head point of the state) | vision (/head_pose of each state) | estimate (camera: newest estimate)
     estimate_policy: hold      # head_source estimate: hold the last estimate | predict it with the encoders
 
 vision:
@@ -38,6 +40,7 @@ vision:
     latency_s: 0.02            # camera: image to estimate [s]
     seed: 0                    # camera: seed of the pixel noise
     target: ahead              # camera: ahead (board 3 m ahead) | overhead (ceiling board)
+    psi_point: ''              # camera: the head point whose pose the camera sees ('' = the model's)
 
 robot_state_publisher:
   ros__parameters:

@@ -157,7 +157,8 @@ def _rewrite_rosbags(src_msgs, dst: Path, *, drop=(), reorder_joints=False, vers
     wr.open()
     conns = {t.name: wr.add_connection(t.name, t.type, typestore=ts, offered_qos_profiles=[to_rosbags(t.qos)])
              for t in T.TOPICS if t.name not in drop}
-    order = np.array([3, 4, 5, 0, 1, 2] + list(range(6, 16)))[::-1]
+    # (the 16 joints and the floating root's virtual joints: every name of the state)
+    order = np.array([3, 4, 5, 0, 1, 2] + list(range(6, 16)) + [18, 16, 17, 20, 19])[::-1]
     for m in src_msgs:
         if m.topic in drop:
             continue

@@ -193,7 +193,7 @@ def test_messages_out_of_order_beyond_streaming_exit_3(model, walk, tmp_path, ca
 def test_duplicate_messages_exit_3(model, walk, tmp_path, capsys):
     msgs = walk['msgs']
     i = next(k for k, x in enumerate(msgs) if x[1].topic == '/gait/events')
-    j = next(k for k, x in enumerate(msgs) if x[1].topic == '/support/joint_states' and k > len(msgs) // 2)
+    j = next(k for k, x in enumerate(msgs) if x[1].topic == '/joint_states' and k > len(msgs) // 2)
     dup = [y for k, x in enumerate(msgs) for y in ([x, x] if k in (i, j) else [x])]
     assert len(dup) == len(msgs) + 2
     f = _write(tmp_path / 'dup.mcap', dup, chunk_size=16 << 10)

@@ -156,8 +156,8 @@ def test_joint_states_and_torques_bit_identical_to_the_in_process_loop(model, dd
     taus, res = in_process_torques(model, dds['params'], int(DURATION_S * 1e9))
     real = dds['real']
     cmds = [m.data for _, m in real[T.COMMAND_TOPIC]]
-    sup = [m for _, m in real['/support/joint_states']]
     js = [m for _, m in real['/joint_states']]
+    sup = js          # the full state: its frame_id names the support-rooted tree
     assert len(cmds) == len(taus) == len(js) - 1
     for k in range(len(cmds)):
         tree = model.tree(Root(*T.parse_frame(sup[k].header.frame_id)))
@@ -165,14 +165,18 @@ def test_joint_states_and_torques_bit_identical_to_the_in_process_loop(model, dd
         sgn = np.asarray(tree.sign)[perm]
         assert np.array_equal(sgn * cmds[k], taus[k][perm]), k
         # effort of the next state = the torque applied over the period
-        assert np.array_equal(js[k + 1].effort, cmds[k]), k
+        assert np.array_equal(js[k + 1].effort[:16], cmds[k]), k
+        assert not np.any(js[k + 1].effort[16:]), k      # the virtual joints carry no torque
     # the final state is the in-process plant's, bit for bit
     pl = res.plant
     tree = pl.tree
     perm = [tree.joint_names.index(n) for n in T.JOINT_NAMES]
     sgn = np.asarray(tree.sign)[perm]
-    assert np.array_equal(js[-1].position, sgn * pl.q[perm])
-    assert np.array_equal(js[-1].velocity, sgn * pl.qd[perm])
+    assert np.array_equal(js[-1].position[:16], sgn * pl.q[perm])
+    assert np.array_equal(js[-1].velocity[:16], sgn * pl.qd[perm])
+    W = pl.W_p_root
+    assert np.array_equal(js[-1].position[16:], [W[0], W[1], W[2], pl.q[0], pl.q[1]])
+    assert js[-1].header.frame_id == T.frame_of(pl.root.side, pl.root.pivot)
 
 
 def test_bag_read_by_mcap(dds):

@@ -100,7 +100,8 @@ def test_graph_equals_in_process_loop(model, run):
     # and the bag's commands are those torques (anatomical order)
     cmds = [m.msg.data for m in run['msgs'] if m.topic == T.COMMAND_TOPIC]
     assert len(cmds) == len(tau_ref)
-    sup = [m.msg for m in run['msgs'] if m.topic == '/support/joint_states']
+    # the state is one message: its frame_id names the support-rooted tree
+    sup = [m.msg for m in run['msgs'] if m.topic == '/joint_states']
     for k in (0, len(cmds) // 2, len(cmds) - 1):
         tree = model.tree(Root(*T.parse_frame(sup[k].header.frame_id)))
         perm = [tree.joint_names.index(n) for n in T.JOINT_NAMES]
@@ -137,6 +138,22 @@ def test_bag_holds_every_topic_at_its_rate(run):
     assert counts['/gait/footstep'] == res.plant.steps + 1
     assert counts['/gait/exchange_state'] == res.plant.steps
     assert counts['/contact/left_foot'] == n // 10 + (n % 10 != 0)
+    # decimated at the plant's defaults, and the final state (n periods: states 0..n)
+    assert counts['/head_pose/ground_truth'] == n // 50 + 1 + (n % 50 != 0)
+    assert counts['/head_pose'] == counts['/head_pose/ground_truth']     # ideal vision
+    assert counts['/energy'] == n // 50 + 1 + (n % 50 != 0)
+    # /clock: every 5 periods, and at each state preceded by an event or on-change message
+    # (and at the end): never more than one per period, each at a state's stamp
+    clock_t = [m.msg.clock.sec * 10**9 + m.msg.clock.nanosec for m in msgs if m.topic == '/clock']
+    state_t = [stamp(m.msg) for m in msgs if m.topic == '/joint_states']
+    assert len(set(clock_t)) == len(clock_t) and set(clock_t) <= set(state_t)
+    assert set(range(0, n + 1, 5)) <= {t // 200000 for t in clock_t}
+    assert n // 5 + 1 <= len(clock_t) < n // 2
+    assert clock_t[-1] == res.plant.t_ns
+    # an event or on-change message's period has its /clock (the recorder times it by that)
+    before_state = {m.log_time_ns for m in msgs
+                    if m.topic in ('/gait/mode', '/gait/support_side', '/gait/events', '/gait/footstep')}
+    assert before_state and before_state <= set(clock_t)
     meta = bag_metadata(res.bag)
     assert meta['message_count'] == len(msgs) == sum(res.message_counts.values())
     assert meta['storage_identifier'] == 'mcap'
@@ -150,7 +167,7 @@ def test_bag_holds_every_topic_at_its_rate(run):
     # the last /clock is the end of the run; log times are simulated time
     assert max(m.log_time_ns for m in msgs) == res.plant.t_ns
     clocks = [m.msg for m in msgs if m.topic == '/clock']
-    assert [c.clock.sec * 10**9 + c.clock.nanosec for c in clocks[:3]] == [0, 200000, 400000]
+    assert [c.clock.sec * 10**9 + c.clock.nanosec for c in clocks[:3]] == [0, 1000000, 2000000]
 
 
 def test_rosbags_and_mcap_readers_agree(run):
@@ -173,7 +190,7 @@ def test_rosbags_and_mcap_readers_agree(run):
     ts = typestore()
     js = [x for x in b if x[0] == '/joint_states'][5]
     dec = ts.deserialize_cdr(js[2], 'sensor_msgs/msg/JointState')
-    assert list(dec.name) == list(T.JOINT_NAMES)
+    assert list(dec.name) == list(T.STATE_JOINT_NAMES)
 
 
 def test_nodes_and_topics_match_the_table(run):
@@ -222,13 +239,22 @@ def test_bag_state_reproduces_the_summary_quantities(model, run):
     assert np.isclose(np.mean(p_abs), s['average_power_abs_w'], rtol=1e-12, atol=1e-12)
     # the state at every step is exact: rebuild q and compare with the plant's own log
     log = run['res'].log
-    sup = [m.msg for m in by['/support/joint_states']]
-    from biped_sim.log import L_Q8, L_QD8
+    from biped_sim.log import L_Q, L_Q8, L_QD8, L_ROOT
+    assert all(list(m.name) == list(T.STATE_JOINT_NAMES) for m in js)
+    assert all(np.array_equal(m.effort[16:], np.zeros(5)) for m in js)
+    nj = len(T.JOINT_NAMES)
+    # the floating root: tree root x/y/z, slip y1 and pivot q1 of the plant's log
+    assert np.array_equal(np.array([m.position[nj:nj + 3] for m in js[:len(log)]]), log[:, L_ROOT:L_ROOT + 3])
+    assert np.array_equal(np.array([m.position[nj + 3:] for m in js[:len(log)]]), log[:, L_Q:L_Q + 2])
     q8 = [js[k].position[T.JOINT_NAMES.index('waist')] for k in range(len(log))]
     assert np.array_equal(np.array(q8), log[:, L_Q8])
     assert np.array_equal(np.array([js[k].velocity[T.JOINT_NAMES.index('waist')]
                                     for k in range(len(log))]), log[:, L_QD8])
-    assert all(stamp(a) == stamp(b) for a, b in zip(js, sup))
+    # the support frame of every state is the plant's (side and pivot of the log)
+    from biped_sim.log import L_PIVTOE, L_SIDE
+    frames = [T.parse_frame(m.header.frame_id) for m in js[:len(log)]]
+    assert [(s == 'right', p == 'toe') for s, p in frames] == \
+        [(bool(a), bool(b)) for a, b in log[:, [L_SIDE, L_PIVTOE]]]
 
 
 def test_tf_agrees_with_forward_kinematics(model, run):
@@ -236,7 +262,7 @@ def test_tf_agrees_with_forward_kinematics(model, run):
     for m in run['msgs']:
         by.setdefault(m.topic, []).append(m.msg)
     js = {stamp(m): m for m in by['/joint_states']}
-    sup = {stamp(m): m for m in by['/support/joint_states']}
+    sup = js              # the floating root is in the state message
     moving, fixed = parse_urdf_joints(urdf_string(model))
     static = {ts.child_frame_id: ts for ts in by['/tf_static'][0].transforms}
     assert set(static) == {j['child'] for j in fixed}
@@ -254,11 +280,11 @@ def test_tf_agrees_with_forward_kinematics(model, run):
         s, j = sup[t], js[t]
         tree = model.tree(Root(*T.parse_frame(s.header.frame_id)))
         q = np.zeros(tree.n)
-        for name, a in zip(j.name, j.position):
+        for name, a in zip(j.name[:16], j.position[:16]):
             i = tree.joint_names.index(name)
             q[i] = tree.sign[i] * a
-        q[0], q[1] = s.position[3], s.position[4]
-        W = np.array(s.position[:3])
+        q[0], q[1] = s.position[19], s.position[20]
+        W = np.array(s.position[16:19])
         fr = forward_kinematics(tree, q=q, W_p_root=W)
         pel = tree.body_names.index('pelvis')
         tr = tfm.transform.translation
@@ -293,9 +319,9 @@ def test_tf_agrees_with_forward_kinematics(model, run):
 class SilentController(ControllerNode):
     """A controller that stops answering at 50 ms."""
 
-    def _command(self, t, js, sup, head):
+    def _command(self, t, js, head):
         if t < 50_000_000:
-            super()._command(t, js, sup, head)
+            super()._command(t, js, head)
 
 
 @pytest.mark.parametrize('policy', ['zero', 'hold'])

@@ -163,7 +163,8 @@ def test_camera_graph_equals_in_process_loop(model, tmp_path, policy, target):
     cov = np.array(head[0][1].pose.covariance).reshape(6, 6)
     assert np.all(np.diag(cov) > 0) and np.allclose(cov, cov.T)
     truth = list(read_bag(g.bag, topics=["/head_pose/ground_truth"]))
-    assert len(truth) == dur // 200_000 + 1
+    # decimated (ground_truth_decimation: 50 periods, 100 Hz); the camera takes the state
+    assert len(truth) == dur // (50 * 200_000) + 1
     status = [m.msg for m in read_bag(g.bag, topics=["/head_pose/status"])]
     assert status[0].name == "vision_mode" and status[0].message == "camera"
     lost = [m for m in status if m.name == "frame_lost"]

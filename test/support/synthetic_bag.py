@@ -16,7 +16,8 @@ from vla_biped.nodes import topics as T
 
 def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, multipliers=None,
                    e0=None, writer: str = 'stack', model=None, chunk_size: int = 1 << 20,
-                   compression: str = 'zstd', custom_data: Optional[dict] = None) -> dict:
+                   compression: str = 'zstd', custom_data: Optional[dict] = None,
+                   layout: str = 'state') -> dict:
     """Write a kinematic bag with every topic of the table at the stack's rates, whose
     Poincare section follows a *known* linear return map (for tests and benchmarks; no
     dynamics: the joint trajectories are smooth functions of the step phase).
@@ -26,9 +27,18 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
     ``x* + V e_i`` with ``e_{i+1} = M e_i``, M real with eigenvalues ``multipliers``
     (default 0.6 and 0.4 +- 0.3 i) and V a fixed 6 x 3 map into (q8, q8_dot, q4, q5, q4_dot,
     q5_dot).  ``writer``: 'stack' (BagRecorder) or 'rosbags' (``rosbags.rosbag2.Writer``
-    with its own MCAP storage, as a third-party recorder).  Returns what was written
-    (multipliers, steps, periods, messages).
+    with its own MCAP storage, as a third-party recorder).  ``layout``: 'state' (the
+    stack's: the full state in /joint_states, /clock every 5 periods and at events,
+    /head_pose/ground_truth every 50, the true head point) or 'legacy' (the previous layout:
+    /support/joint_states, /clock and a made-up ground truth every period).  Returns what
+    was written (multipliers, steps, periods, messages).
     """
+    if layout not in ('state', 'legacy'):
+        raise ValueError(f'layout must be state or legacy, got {layout!r}')
+    legacy = layout == 'legacy'
+    table = {t.name: (t.type, t.qos) for t in T.TOPICS}
+    if legacy:
+        table['/support/joint_states'] = ('sensor_msgs/msg/JointState', table['/joint_states'][1])
     from vla_biped.nodes.wire import SERIALIZERS, Wire
 
     if model is None:
@@ -70,11 +80,12 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
     x_star_qd[8], x_star_qd[4], x_star_qd[5] = -0.4, 0.8, -1.1
 
     w = Wire()
-    ser = {t: SERIALIZERS.get(T.topic(t).type) for t in T.TOPIC_BY_NAME}
+    ser = {t: SERIALIZERS.get(typ) for t, (typ, _) in table.items()}
+    psi = str(model.config.choice('psi_point'))
     msgs = 0
     if writer == 'stack':
         from vla_biped.ros.recorder import BagRecorder
-        rec = BagRecorder(path, T.recorded(), chunk_size=chunk_size, compression=compression,
+        rec = BagRecorder(path, table, chunk_size=chunk_size, compression=compression,
                           custom_data=custom_data)
 
         def put(topic, msg, t):
@@ -93,12 +104,12 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
         for kk, vv in (custom_data or {}).items():
             wr.set_custom_data(str(kk), str(vv))
         wr.open()
-        conns = {t.name: wr.add_connection(t.name, t.type, typestore=ts, offered_qos_profiles=[to_rosbags(t.qos)])
-                 for t in T.TOPICS}
+        conns = {name: wr.add_connection(name, typ, typestore=ts, offered_qos_profiles=[to_rosbags(qos)])
+                 for name, (typ, qos) in table.items()}
 
         def put(topic, msg, t):
             f = ser[topic]
-            wr.write(conns[topic], t, f(msg) if f is not None else ts.serialize_cdr(msg, T.topic(topic).type))
+            wr.write(conns[topic], t, f(msg) if f is not None else ts.serialize_cdr(msg, table[topic][0]))
 
         def close():
             wr.close()
@@ -123,6 +134,9 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
         for k in range(n_per + 1):
             t = k * dt_ns
             kk = k % step_p
+            final = k == n_per
+            if legacy or k % 5 == 0 or final or (k and kk == 0) or kk == step_p // 2:
+                put('/clock', w.clock(t), t)
             if k and kk == 0:
                 # support exchange at t: the state before re-rooting, then a new footstep
                 steps += 1
@@ -159,8 +173,6 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
             qd[2:9] += 0.2 * 2 * np.pi / step_time_s * np.cos(2 * np.pi * ph + np.arange(7))
             tau = 5.0 * np.sin(2 * np.pi * ph + np.arange(16))
             books[0] += float(np.dot(tau, anat(r, qd))) * dt_ns * 1e-9
-            put('/clock', w.clock(t), t)
-            final = k == n_per
             if final:
                 put('/gait/events', w.diagnostic(0, 'run_end', 'duration', 'plant',
                                                  {'t_ns': str(t), 'side': ('left', 'right')[side],
@@ -172,14 +184,28 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
             if k and (k % 10 == 0 or final):
                 put('/contact/left_foot', w.wrench_stamped(t - dt_ns, 'world', (0.0, 1.0, 300.0)), t)
                 put('/contact/right_foot', w.wrench_stamped(t - dt_ns, 'world', (0.0, 0.0, 0.0)), t)
-            put('/head_pose/ground_truth', w.pose_stamped(t, 'world', (W[0], W[1] + 0.1, 1.6),
-                                                          (0.0, 0.0, 0.0, 1.0)), t)
-            put('/head_pose', w.pose_cov_stamped(t, 'world', (W[0], W[1] + 0.1, 1.6), (0.0, 0.0, 0.0, 1.0)), t)
-            put('/support/joint_states', w.joint_state(
-                t, f"{('left', 'right')[side]}_toe", T.SUPPORT_JOINT_NAMES,
-                (W[0], W[1], W[2], q[0], q[1]), (0.0, 0.0, 0.0, qd[0], qd[1])), t)
-            put('/joint_states', w.joint_state(t, '', T.JOINT_NAMES, anat(r, q), anat(r, qd),
-                                               np.zeros(16) if k == 0 else tau), t)
+            frame = f"{('left', 'right')[side]}_toe"
+            if legacy:
+                put('/head_pose/ground_truth', w.pose_stamped(t, 'world', (W[0], W[1] + 0.1, 1.6),
+                                                              (0.0, 0.0, 0.0, 1.0)), t)
+                put('/head_pose', w.pose_cov_stamped(t, 'world', (W[0], W[1] + 0.1, 1.6), (0.0, 0.0, 0.0, 1.0)), t)
+                put('/support/joint_states', w.joint_state(
+                    t, frame, T.SUPPORT_JOINT_NAMES,
+                    (W[0], W[1], W[2], q[0], q[1]), (0.0, 0.0, 0.0, qd[0], qd[1])), t)
+                put('/joint_states', w.joint_state(t, '', T.JOINT_NAMES, anat(r, q), anat(r, qd),
+                                                   np.zeros(16) if k == 0 else tau), t)
+            else:
+                if k % 50 == 0 or final:
+                    hp = maps.head_point(r, maps.tree_q(r, anat(r, q)[None, :], q[None, 0:2]), W[None, :], psi)[0]
+                    put('/head_pose/ground_truth', w.pose_stamped(t, 'world', hp, (0.0, 0.0, 0.0, 1.0)), t)
+                    put('/head_pose', w.pose_cov_stamped(t, 'world', hp, (0.0, 0.0, 0.0, 1.0)), t)
+                eff = np.zeros(21)
+                if k:
+                    eff[:16] = tau
+                put('/joint_states', w.joint_state(
+                    t, frame, T.STATE_JOINT_NAMES,
+                    np.concatenate((anat(r, q), (W[0], W[1], W[2], q[0], q[1]))),
+                    np.concatenate((anat(r, qd), (0.0, 0.0, 0.0, qd[0], qd[1]))), eff), t)
             if not final:
                 put(T.COMMAND_TOPIC, w.float64_array(tau, [('joints', 16, 1)]), t)
             msgs += 8

@@ -98,6 +98,7 @@ class TreeMaps:
             inv = {int(j): a for a, j in enumerate(perm)}
             self.order.append(np.array([inv[j] for j in range(t.n) if j in inv], dtype=np.int64))
         self.pelvis = [t.body_names.index('pelvis') for t in self.trees]
+        self._points: Dict[tuple, tuple] = {}
         self.pelvis_com = [np.ascontiguousarray(kt.com[b]) for kt, b in zip(self.kts, self.pelvis)]
         self.n = self.trees[0].n
 
@@ -109,6 +110,15 @@ class TreeMaps:
         Q[:, 0] = sup[:, 0]
         Q[:, 1] = sup[:, 1]
         return Q
+
+    def head_point(self, r: int, Q: np.ndarray, W: np.ndarray, point: str) -> np.ndarray:
+        """World position (m, 3) of the point frame ``point`` (psi's head point: head_top or
+        head_centre) for every row: the plant's log and ground truth to the bit."""
+        hit = self._points.get((r, point))
+        if hit is None:
+            b, off = self.trees[r].point(point)
+            hit = self._points[(r, point)] = (int(b), np.ascontiguousarray(off, dtype=float))
+        return chain_point_rows(self.kts[r], Q, W, hit[0], hit[1])
 
     def pelvis_zy(self, r: int, Q: np.ndarray, W: np.ndarray) -> np.ndarray:
         """(z, y) of the pelvis COM for every row (waist height, pelvis y of the log)."""

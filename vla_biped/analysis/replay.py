@@ -10,15 +10,20 @@ need:
 * the closed-loop log, one row per sampling period ``k`` (columns ``LOG_NAMES[:16]`` of
   :mod:`biped_sim.log`: t, q8, q8_dot, head z, waist z, power (signed, absolute,
   positive part), gait-mode code, support side, pelvis y, head y, pivot, tree root x/y/z),
-  from the state at ``t_k`` (``/joint_states`` + ``/support/joint_states`` -> the tree
-  coordinates q, q_dot of ``model.tree(Root(side, pivot))``, tree angle = sign * anatomical
-  angle), the effort of the ``/joint_states`` at ``t_k+1`` (the torque applied over period
-  k), ``/head_pose/ground_truth`` (psi's head point) and the forward kinematics of the
-  pelvis centre of mass (:mod:`.pelvis`: the plant's values to the bit);
+  from the state at ``t_k`` (``/joint_states``: the 16 joints and the floating root's
+  virtual joints, frame_id the support pivot -> the tree coordinates q, q_dot of
+  ``model.tree(Root(side, pivot))``, tree angle = sign * anatomical angle), the effort of
+  the ``/joint_states`` at ``t_k+1`` (the torque applied over period k) and the forward
+  kinematics of the pelvis centre of mass and of psi's head point (:mod:`.pelvis`: the
+  plant's values to the bit; ``/head_pose/ground_truth``, decimated, where it has the
+  period, and to tell which head point the run used);
+* the previous layout (before the state was one message: ``/joint_states`` with the 16
+  joints, the floating root on ``/support/joint_states``, the ground truth every period)
+  is read too;
 * the hybrid events (``/gait/events``), footsteps (``/gait/footstep``), the states at the
   support exchanges (``/gait/exchange_state``, the Poincare section of the cycle analysis),
   the gait modes on change (``/gait/mode``), the last energy books (``/energy``), the final
-  time (last ``/clock``) and the run's end (``run_end``).
+  time (the last ``/clock`` or state) and the run's end (``run_end``).
 
 Reading is :mod:`.bagfiles` (the ``mcap`` library: framing, chunks, schemas, channels per
 file), decoding :mod:`.cdr` (the full-rate topics in bulk).  The states of the full-rate
@@ -68,14 +73,16 @@ LOG_COLS = L_ROOT + 3            # the 16 log columns a replay rebuilds (LOG_NAM
 EMIT_BLOCK = 8192
 
 #: topics the summary cannot do without
-REQUIRED_TOPICS = ('/clock', '/joint_states', '/support/joint_states', '/energy', '/gait/footstep',
-                   '/gait/events', '/gait/mode')
+REQUIRED_TOPICS = ('/clock', '/joint_states', '/energy', '/gait/footstep', '/gait/events',
+                   '/gait/mode')
 #: of those, the ones without which nothing can be computed (the others may be silent: no
 #: event yet in a truncated bag)
-NONEMPTY_TOPICS = ('/joint_states', '/support/joint_states', '/energy', '/gait/footstep', '/gait/mode')
+NONEMPTY_TOPICS = ('/joint_states', '/energy', '/gait/footstep', '/gait/mode')
 #: topics used where present: head heights, the Poincare section, model checks
 OPTIONAL_TOPICS = ('/head_pose/ground_truth', '/gait/exchange_state', '/robot_description', '/tf',
-                   '/head_pose/status')
+                   '/head_pose/status', '/support/joint_states')
+#: the previous layout's floating root (read where /joint_states has only the 16 joints)
+LEGACY_SUPPORT_TOPIC = '/support/joint_states'
 #: /gait/events kinds the plant node adds to the plant's own events (not in Plant.events)
 NODE_EVENT_KINDS = ('run_end', 'command_timeout', 'bad_command')
 _ROOT_CODE = ROOT_CODE
@@ -306,6 +313,9 @@ class BagReader:
         self._last_lt: Dict[str, int] = {}
         self._rare_seen = set()
         self._t_prog = time.perf_counter()
+        self._psi: Optional[str] = None
+        self._sup_in_state = False   # the floating root came in /joint_states (one message)
+        self.head_from_kinematics = 0       #: log rows whose head point is the kinematics'
 
     # ------------------------------------------------------------------ records
     def _metadata(self, name: str, kv: Dict[str, str]):
@@ -367,8 +377,19 @@ class BagReader:
 
     def _topic_batch(self, topic, typ, buf8, D, DL, lt, rare):
         if topic == '/joint_states':
-            st, pos, vel, eff, _ = decode_joint_states(buf8, D, DL, T.JOINT_NAMES)
-            self.js.add(st, pos=pos, vel=vel, eff=eff)
+            st, pos, vel, eff, fr = decode_joint_states(buf8, D, DL, T.STATE_JOINT_NAMES, frames=True)
+            nj = len(T.JOINT_NAMES)
+            self.js.add(st, pos=pos[:, :nj], vel=vel[:, :nj], eff=eff[:, :nj])
+            full = ~np.isnan(pos[:, nj:]).any(axis=1)
+            if full.any():         # the full state (the floating root in the same message)
+                g = np.nonzero(full)[0]
+                try:
+                    code = np.array([_ROOT_CODE[fr[i]] for i in g], dtype=np.int64)
+                except KeyError as exc:
+                    raise BagError(f'{self.path}: /joint_states frame_id {exc.args[0]!r} is '
+                                   'not a support pivot frame (left_toe ...)') from None
+                self.sup.add(st[g], pos=pos[g, nj:], vel=vel[g, nj:], root=code)
+                self._sup_in_state = True
         elif topic == '/support/joint_states':
             st, pos, vel, _eff, fr = decode_joint_states(buf8, D, DL, T.SUPPORT_JOINT_NAMES, frames=True)
             try:
@@ -491,14 +512,15 @@ class BagReader:
         if self._last_emitted is not None:
             # states at or before one already paired cannot be placed any more
             late1, late2 = st1 <= self._last_emitted, st2 <= self._last_emitted
-            self.read.out_of_order += int(np.sum(late1) + np.sum(late2))
+            # (one message per state: its two streams are counted once)
+            self.read.out_of_order += int(np.sum(late1) + (0 if self._sup_in_state else np.sum(late2)))
             st1, c1 = st1[~late1], {k: v[~late1] for k, v in c1.items()}
             st2, c2 = st2[~late2], {k: v[~late2] for k, v in c2.items()}
         both, i1, i2 = np.intersect1d(st1, st2, assume_unique=True, return_indices=True)
         self.read.dropped_states += (len(st1) - len(both)) + (len(st2) - len(both))
         if not len(both):
             return
-        hxyz = np.full((len(both), 3), np.nan)
+        hxyz = np.full((len(both), 3), np.nan)      # NaN: from the kinematics (_rows_of)
         if len(sth):
             j = np.searchsorted(sth, both)
             jj = np.minimum(j, len(sth) - 1)
@@ -517,6 +539,29 @@ class BagReader:
         if n >= 2:
             self._rows_of(S, n - 1)
 
+    def _psi_point(self, S, m) -> str:
+        """The head point of the run (``psi_point``): the one whose kinematics give the
+        recorded ground truth, at its first sample; without one, the model's choice."""
+        if self._psi is not None:
+            return self._psi
+        choice = str(self.model.config.choice('psi_point'))
+        cands = (choice,) + tuple(p for p in ('head_top', 'head_centre') if p != choice)
+        hit = np.nonzero(~np.isnan(S['head'][:m, 0]))[0]
+        if not len(hit):
+            return choice           # not fixed yet: a later batch may have a sample
+        i = int(hit[0])
+        r = int(S['root'][i])
+        Q = self.maps.tree_q(r, S['pos'][i:i + 1], S['spos'][i:i + 1, 3:5])
+        W = S['spos'][i:i + 1, 0:3]
+        for c in cands:
+            if np.array_equal(self.maps.head_point(r, Q, W, c)[0], S['head'][i]):
+                self._psi = c
+                return c
+        self._psi = choice
+        self.notes.append(f'the recorded /head_pose/ground_truth is neither head point of the model '
+                          f'(the head heights are the kinematics of {choice})')
+        return choice
+
     def _rows_of(self, S, m):
         """Log rows of the first m states of S (state k's effort is in state k+1)."""
         mp = self.maps
@@ -532,8 +577,9 @@ class BagReader:
         rows[:, L_T] = st
         rows[:, L_Q8] = pos[:, self._waist]
         rows[:, L_QD8] = vel[:, self._waist]
-        rows[:, L_HEADZ] = S['head'][:m, 2]
-        rows[:, L_HEADY] = S['head'][:m, 1]
+        head = S['head'][:m]
+        rows[:, L_HEADZ] = head[:, 2]
+        rows[:, L_HEADY] = head[:, 1]
         rows[:, L_SIDE] = (root >= 2).astype(float)
         rows[:, L_PIVTOE] = (root % 2 == 0).astype(float)
         rows[:, L_ROOT:L_ROOT + 3] = spos[:, 0:3]
@@ -562,6 +608,13 @@ class BagReader:
             zy = mp.pelvis_zy(r, Q, spos[g][:, 0:3])
             rows[g, L_WAISTZ] = zy[:, 0]
             rows[g, L_PELVY] = zy[:, 1]
+            miss = np.isnan(head[g, 0])
+            if miss.any():
+                gm = g[miss]
+                P = mp.head_point(r, Q[miss], spos[gm][:, 0:3], self._psi_point(S, m))
+                rows[gm, L_HEADZ] = P[:, 2]
+                rows[gm, L_HEADY] = P[:, 1]
+                self.head_from_kinematics += len(gm)
             keep = g[(ev[g] % QLOG_EVERY) == 0]
             if len(keep):
                 qrows.append((keep, Q[(ev[g] % QLOG_EVERY) == 0]))
@@ -631,8 +684,9 @@ class BagReader:
         self._early_topic_check()
         self._scan()
         self._emit(final=True)
-        self.read.duplicates += self.js.duplicates + self.sup.duplicates + self.head.duplicates
-        self.read.out_of_order += self.js.late + self.sup.late + self.head.late
+        one = self._sup_in_state      # the support stream is part of the state messages
+        self.read.duplicates += self.js.duplicates + (0 if one else self.sup.duplicates) + self.head.duplicates
+        self.read.out_of_order += self.js.late + (0 if one else self.sup.late) + self.head.late
         if self.progress is not None:
             self.progress(self.read.bytes_read, self.read.file_bytes, self._last_emitted)
         self.read.topics = sorted(self._topics)
@@ -644,8 +698,8 @@ class BagReader:
         if empty:
             raise MissingTopicsError(self.path, empty, 'without any message')
         if self._prev is None:
-            raise BagError(f'{self.path}: no complete state (/joint_states with its '
-                           '/support/joint_states of the same stamp)')
+            raise BagError(f'{self.path}: no complete state (/joint_states with the floating '
+                           'root, or its /support/joint_states of the same stamp)')
         self.read.wall_s = time.perf_counter() - t0
         return self._result()
 
@@ -683,6 +737,8 @@ class BagReader:
                                f'{len(T.ENERGY_FIELDS)} ({", ".join(T.ENERGY_FIELDS)})')
         t_last = self._last_emitted
         t_end = self.clock_last if self.clock_last is not None else t_last
+        if t_last is not None and t_end is not None and t_last > t_end:
+            t_end = t_last         # /clock is decimated: the last state is later
         if self.read.truncated and t_last is not None:
             t_end = t_last
         custom = dict(self._mcap_meta_custom)
@@ -708,7 +764,7 @@ class BagReader:
         if self.read.log_time_disorder:
             rep.notes.append(f'{self.read.log_time_disorder} message(s) logged out of log-time order '
                              '(placed by their stamps)')
-        if self.clock_last is not None and t_last is not None and self.clock_last != t_last \
+        if self.clock_last is not None and t_last is not None and self.clock_last > t_last \
                 and not self.read.truncated:
             rep.notes.append(f'the last /clock ({self.clock_last} ns) and the last state ({t_last} ns) '
                              'differ')

@@ -6,16 +6,20 @@ camera feedback), called with exactly the inputs ``biped_control.loop.ClosedLoop
 rebuilt from the topics:
 
 * q (tree order, 18): the 16 anatomical angles of ``/joint_states`` (tree angle = sign *
-  anatomical angle -- exact in float64) and y1, q1 from ``/support/joint_states``, whose
-  frame_id (``left_toe`` ...) names the support-rooted tree and whose virtual joints give
-  ``W_p_root`` (exact copies of the plant's floats);
+  anatomical angle -- exact in float64) and y1, q1 from its virtual joints
+  (``SUPPORT_JOINT_NAMES``, after the 16), which also give ``W_p_root`` (exact copies of the
+  plant's floats); its frame_id (``left_toe`` ...) names the support-rooted tree;
 * free floating (the free foot has no contact): from ``/gait/mode`` (free part ``air``);
 * psi's reference slide (t2, W_start): restarted at every support exchange from the
   pre-exchange state of ``/gait/exchange_state`` (``ControllerCore.on_exchange`` with the
   tree of that state, at the time of the period in progress); at the first state: the
   reference of the initial state (``ControllerCore.start``);
-* the head point: from the vision node's ``/head_pose``.  ``head_source: vision`` (ideal
-  vision): the measurement of the same stamp is awaited; the compiled function computes the
+* the head point: ``head_source: state`` (the default; ideal vision, the paper's head pose
+  "given directly"): the compiled function's true head point of the state, so the vision
+  node is off the critical path (its ``/head_pose`` is the same pose, recorded for users).
+  From the vision node's ``/head_pose``: ``head_source: vision`` (ideal vision, the
+  measurement of the same stamp is awaited -- the plant must then publish the ground truth
+  every control period, ``ground_truth_decimation: 1``); the compiled function computes the
   true head point from the state; with ideal vision the measurement is bit-identical to it
   and the torque is used as is; a different measurement adds the exact Visual Lifting term
   of the difference, J_h^T K_p (head_state - head_measured) (world-parallel axes; for
@@ -26,12 +30,12 @@ rebuilt from the topics:
   predict), through the same ``ControllerCore`` as the in-process loop
   (``ClosedLoop(vision=...)``).
 
-It answers every state set {``/joint_states``, ``/support/joint_states``, ``/head_pose``}
-of one stamp that falls on a control instant with one ``/effort_controller/commands``
+It answers every ``/joint_states`` (with ``head_source: vision`` the ``/head_pose`` of
+the same stamp too) that falls on a control instant with one ``/effort_controller/commands``
 message (16 efforts in ``/joint_states`` order), and stays silent after the plant's
 ``run_end``.  Parameters: every field of :class:`biped_control.params.ControlParams`
 (defaults: the paper case ``case`` of the model config), ``control_period`` (shared with the
-plant) and ``head_source`` (``vision``, or ``state`` to ignore the measurement).
+plant) and ``head_source`` (``state``, ``vision`` or ``estimate``).
 """
 
 from __future__ import annotations
@@ -109,7 +113,7 @@ class ControllerNode(NodeBase):
         self.params = self._declare_control_params(cfg)
         m = control_steps(self, par('control_period', self.dt_ns / 1e9).value, self.dt_ns)
         self.control_period_ns = m * self.dt_ns
-        self.head_source = par('head_source', 'vision').value
+        self.head_source = par('head_source', 'state').value
         if self.head_source not in HEAD_SOURCES:
             raise ParamError(f"{self.get_fully_qualified_name()}: parameter 'head_source' must be "
                              f'one of {HEAD_SOURCES}, got {self.head_source!r}', name='head_source')
@@ -127,7 +131,7 @@ class ControllerNode(NodeBase):
         self._by_frame: Dict[str, _Tree] = {}
         self._cur: Optional[_Tree] = None
         self._initialized = False
-        self._js = self._sup = self._head = None
+        self._js = self._head = None
         self._t_state: Optional[int] = None  # stamp of the latest /joint_states
         self._last_cmd_t: Optional[int] = None
         self._free_floating = False
@@ -151,10 +155,11 @@ class ControllerNode(NodeBase):
 
     def _subscribe(self):
         subs = {'/gait/events': self._on_event, '/gait/mode': self._on_mode,
-                '/gait/exchange_state': self._on_exchange_state,
-                '/support/joint_states': self._on_support, '/head_pose': self._on_head,
+                '/gait/exchange_state': self._on_exchange_state, '/head_pose': self._on_head,
                 '/joint_states': self._on_joint_states}
         for t in T.subscribed_by('controller'):
+            if t.name == '/head_pose' and self.head_source == 'state':
+                continue      # the head point comes from the state
             self.create_subscription(t.type, t.name, subs[t.name], t.qos)
         self.subscribed = True
 
@@ -277,10 +282,6 @@ class ControllerNode(NodeBase):
         self.core.on_exchange(tr.kt, q, W, t_ns=t_ref, t_exchange_ns=_stamp(msg),
                               ref_off=(self._cur or tr).ref_off)
 
-    def _on_support(self, msg):
-        self._sup = msg
-        self._try()
-
     def _on_head(self, msg):
         self._head = msg
         if self.head_source == 'estimate':
@@ -297,28 +298,30 @@ class ControllerNode(NodeBase):
 
     # ---------------------------------------------------------------- control
     def _try(self):
-        js, sup, head = self._js, self._sup, self._head
-        if self.finished or js is None or sup is None:
+        js, head = self._js, self._head
+        if self.finished or js is None:
             return
-        t = _stamp(js)
-        if _stamp(sup) != t or t == self._last_cmd_t:
+        t = self._t_state
+        if t == self._last_cmd_t:
             return
-        if self.head_source != 'estimate' and (head is None or _stamp(head) != t):
+        if self.head_source == 'vision' and (head is None or _stamp(head) != t):
             return
         if t % self.control_period_ns != 0:
             return
         self._last_cmd_t = t
-        self._command(t, js, sup, head)
+        self._command(t, js, head)
 
-    def _command(self, t: int, js, sup, head):
-        frame = sup.header.frame_id
+    def _command(self, t: int, js, head):
+        frame = js.header.frame_id
         tr = self._by_frame.get(frame)
         if tr is None:
             tr = self._by_frame[frame] = self._tree(*T.parse_frame(frame))
         side = tr.root.side
-        spos = sup.position
-        q = self._state_q(tr, js.position, spos)
-        W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
+        pos = js.position
+        nj = len(T.JOINT_NAMES)
+        spos = (pos[nj], pos[nj + 1], pos[nj + 2], pos[nj + 3], pos[nj + 4])
+        q = self._state_q(tr, pos, spos)
+        W = np.array(spos[:3], dtype=np.float64)
         core = self.core
         if self.head_source == 'estimate':
             self._estimate_state(tr, frame, q, W)

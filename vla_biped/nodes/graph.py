@@ -233,7 +233,7 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
         vision_ov = {'mode': 'camera', 'pixel_noise_px': float(vision.pixel_noise_px),
                      'frame_rate_hz': float(vision.frame_rate_hz),
                      'latency_s': float(vision.latency_s), 'seed': int(vision.seed),
-                     'target': vision.target}
+                     'target': vision.target, 'psi_point': params.psi_point}
         ctrl_ov.update(head_source='estimate', estimate_policy=vision.policy)
     nodes: Dict[str, NodeBase] = {}
     notes: List[str] = []

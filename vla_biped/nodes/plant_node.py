@@ -3,10 +3,12 @@
 A thin adapter over :class:`biped_sim.plant.Plant`: no physics here.  Per sampling period
 (``T``, the model's ``sampling_time``) it
 
-1. publishes the state at ``t_k`` (topic table: :mod:`vla_biped.nodes.topics`): ``/clock``
-   first, then the events of the last period, footsteps, gait mode and support side on
-   change, ``/energy``, ``/tf`` and the contact wrenches at their decimations, the true head
-   pose, ``/support/joint_states`` and ``/joint_states`` last;
+1. publishes the state at ``t_k`` (topic table: :mod:`vla_biped.nodes.topics`, order:
+   ``topics.CLOCK_RULE``): ``/clock`` every ``clock_decimation`` periods and whenever
+   another message precedes the state, the events of the last period, footsteps, gait mode
+   and support side on change, then ``/joint_states`` (the full state: the 16 joints and the
+   floating root, one message), then ``/energy``, ``/tf``, the contact wrenches and the true
+   head pose at their decimations;
 2. at a control instant (``t_k`` a multiple of ``control_period``) waits for the
    controller's command on ``/effort_controller/commands`` -- **lockstep**: nothing
    advances until it arrives, so a run is deterministic whatever the load; between control
@@ -146,6 +148,8 @@ class PlantNode(NodeBase):
         self.tf_dec = _positive_int(self, 'tf_decimation', 50)
         self.contact_dec = _positive_int(self, 'contact_decimation', 10)
         self.energy_dec = _positive_int(self, 'energy_decimation', 50)
+        self.clock_dec = _positive_int(self, 'clock_decimation', 5)
+        self.gt_dec = _positive_int(self, 'ground_truth_decimation', 50)
 
         self.wait_for = wait_for_parameter(self)
         self.exit_status = 0
@@ -179,6 +183,13 @@ class PlantNode(NodeBase):
         self._last_mode = None
         self._side_at_step = pl.root.side
         self._frames_t = -1
+        self._nj = len(T.JOINT_NAMES)
+        self._ns = len(T.STATE_JOINT_NAMES)
+        # rclpy copies the arrays into the message: one set of buffers serves every period
+        self._state_buf = (None if self.runtime != RCLPY else
+                           (np.empty(self._ns), np.zeros(self._ns), np.zeros(self._ns)))
+        ctx = self.context
+        self._set_time = ctx.set_time if ctx is not None else None
         # run state
         self.started = False
         self.finished = False
@@ -241,14 +252,32 @@ class PlantNode(NodeBase):
 
     # ------------------------------------------------------------------ publishing
     def _publish_state(self, final: Optional[str] = None):
+        """The messages of the state at t_k, in the order of topics.CLOCK_RULE: ``/clock``
+        (when due, or when an event or on-change message precedes the state), the events,
+        footsteps, support side and gait mode (the controller reads them before the state),
+        ``/joint_states`` (the one state message), then the decimated topics."""
         pl = self.plant
         w = self.wire
         pub = self._pub
         t = pl.t_ns
         k = t // self.dt_ns
-        pub['/clock'].publish(w.clock(t))
-        # hybrid events of the last period (and exchanges' footsteps)
+        if self._set_time is not None:
+            self._set_time(t)           # embedded: the taps log at t_k from here on
         evs = pl.events
+        side = pl.root.side
+        mkey = pl.mode_key()
+        name = None
+        if mkey != self._last_mode_key:
+            self._last_mode_key = mkey
+            name = pl.gait_mode().name
+            if name == self._last_mode:
+                name = None
+        before = (final is not None or self._n_events < len(evs)
+                  or self._n_footsteps < len(pl.support_positions)
+                  or side != self._last_side or name is not None)
+        if before or k % self.clock_dec == 0:
+            self._publish_clock(t)
+        # hybrid events of the last period (and exchanges' footsteps)
         for i in range(self._n_events, len(evs)):
             e = evs[i]
             level = T.EVENT_KINDS.get(e.kind, (0, ''))[0]
@@ -260,43 +289,68 @@ class PlantNode(NodeBase):
             i = self._n_footsteps
             stamp = 0 if i == 0 else pl.exchange_times_ns[i - 1]
             first = pl.model.config.support_side
-            side = first if i % 2 == 0 else other(first)   # every exchange swaps the side
-            ankle = pl.point(f'{side}_ankle')
+            fside = first if i % 2 == 0 else other(first)   # every exchange swaps the side
+            ankle = pl.point(f'{fside}_ankle')
             pub['/gait/footstep'].publish(
                 w.point_stamped(stamp, WORLD, (ankle[0], pl.support_positions[i], ankle[2])))
             self._n_footsteps += 1
-        if pl.root.side != self._last_side:
-            self._last_side = pl.root.side
-            pub['/gait/support_side'].publish(w.string(pl.root.side))
-        mkey = pl.mode_key()
-        if mkey != self._last_mode_key:
-            self._last_mode_key = mkey
-            name = pl.gait_mode().name
-            if name != self._last_mode:
-                self._last_mode = name
-                pub['/gait/mode'].publish(w.string(name))
+        if side != self._last_side:
+            self._last_side = side
+            pub['/gait/support_side'].publish(w.string(side))
+        if name is not None:
+            self._last_mode = name
+            pub['/gait/mode'].publish(w.string(name))
         if final is not None:
             self._publish_run_end(final)
+        info = self._info(pl.tree)
+        q, qd = pl.q, pl.qd
+        W = pl.W_p_root
+        nj = self._nj
+        pos = self._pos_buf()
+        vel = self._vel_buf()
+        pos[:nj] = info.sgn * q[info.perm]
+        pos[nj:] = (W[0], W[1], W[2], q[0], q[1])
+        vel[:nj] = info.sgn * qd[info.perm]
+        vel[nj + 3] = qd[0]
+        vel[nj + 4] = qd[1]
+        eff = self._eff_buf()
+        eff[:nj] = self._applied
+        pub['/joint_states'].publish(w.joint_state(
+            t, T.frame_of(side, pl.root.pivot), T.STATE_JOINT_NAMES, pos, vel, eff))
+        # decimated: after the state (the controller is computing meanwhile)
         if final is not None or k % self.energy_dec == 0:
             self._publish_energy()
-        info = self._info(pl.tree)
-        WR, Wp = self._frames()
-        W = pl.W_p_root
-        if (final is not None or k % self.tf_dec == 0) and '/tf' in pub:
-            pel = point_world(WR, Wp, info.pelvis, info.pelvis_com, W)
-            pub['/tf'].publish(w.tf([(t, WORLD, BASE, pel, quat_from_matrix(WR[info.pelvis]))]))
+        tf_due = (final is not None or k % self.tf_dec == 0) and '/tf' in pub
+        gt_due = final is not None or k % self.gt_dec == 0
+        if tf_due or gt_due:
+            WR, Wp = self._frames()
+            if tf_due:
+                pel = point_world(WR, Wp, info.pelvis, info.pelvis_com, W)
+                pub['/tf'].publish(w.tf([(t, WORLD, BASE, pel,
+                                          quat_from_matrix(WR[info.pelvis]))]))
         if k >= 1 and (k % self.contact_dec == 0 or final is not None):
             self._publish_contacts(t - self.dt_ns)
-        head = point_world(WR, Wp, info.head_body, info.head_off, W)
-        pub['/head_pose/ground_truth'].publish(
-            w.pose_stamped(t, WORLD, head, quat_from_matrix(WR[info.head_body])))
-        q, qd = pl.q, pl.qd
-        pub['/support/joint_states'].publish(w.joint_state(
-            t, T.frame_of(pl.root.side, pl.root.pivot), T.SUPPORT_JOINT_NAMES,
-            (W[0], W[1], W[2], q[0], q[1]), (0.0, 0.0, 0.0, qd[0], qd[1])))
-        pub['/joint_states'].publish(w.joint_state(
-            t, '', T.JOINT_NAMES, info.sgn * q[info.perm], info.sgn * qd[info.perm],
-            self._applied))
+        if gt_due:
+            head = point_world(WR, Wp, info.head_body, info.head_off, W)
+            pub['/head_pose/ground_truth'].publish(
+                w.pose_stamped(t, WORLD, head, quat_from_matrix(WR[info.head_body])))
+
+    def _publish_clock(self, t: int):
+        if t != self._clock_t:
+            self._clock_t = t
+            self._pub['/clock'].publish(self.wire.clock(t))
+
+    _clock_t = -1
+
+    def _pos_buf(self):
+        # embedded messages are shared by reference: a fresh array per message; rclpy copies
+        return self._state_buf[0] if self._state_buf is not None else np.empty(self._ns)
+
+    def _vel_buf(self):
+        return self._state_buf[1] if self._state_buf is not None else np.zeros(self._ns)
+
+    def _eff_buf(self):
+        return self._state_buf[2] if self._state_buf is not None else np.zeros(self._ns)
 
     def _publish_energy(self):
         pl = self.plant
@@ -332,7 +386,7 @@ class PlantNode(NodeBase):
         eff = np.concatenate((self._cmd, np.zeros(len(T.SUPPORT_JOINT_NAMES))))
         self._pub['/gait/exchange_state'].publish(self.wire.joint_state(
             t_ns, T.frame_of(plant.root.side, plant.root.pivot),
-            T.JOINT_NAMES + T.SUPPORT_JOINT_NAMES, pos, vel, eff))
+            T.STATE_JOINT_NAMES, pos, vel, eff))
 
     # ------------------------------------------------------------------ running
     def start(self):
@@ -405,6 +459,7 @@ class PlantNode(NodeBase):
         """End the run now (Ctrl-C, controller lost): report it and publish the final energy."""
         if self.finished:
             return
+        self._publish_clock(self.plant.t_ns)     # the end of the run is on /clock
         self._publish_run_end(reason)
         self._publish_energy()
         self._finish(reason)

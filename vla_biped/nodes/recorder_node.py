@@ -12,10 +12,18 @@ at its publication, in integer ns:
 * rclpy (a process of the node graph): one *raw* subscription per topic (the CDR as it came
   off the wire, no deserialization), reliable and KEEP_ALL, so nothing is dropped.  The log
   time is the simulated time at publication, as on the embedded runtime: the stamp of the
-  last ``/clock`` message the plant published before the message was published (the DDS
-  source timestamps of both, one host's clock; the plant publishes ``/clock`` first in each
-  period and waits in lockstep for the command, so that order is causal).  A message is
-  written once a later ``/clock`` has arrived, or at the end.  Where ``tf2_msgs`` is not
+  last time mark -- ``/clock`` or ``/joint_states`` (``topics.CLOCK_RULE``) -- the plant
+  published before the message was published (the DDS source timestamps, one host's clock;
+  the plant publishes a ``/clock`` before any event or on-change message of a period and
+  waits in lockstep for the command, so that order is causal).  A message is written once
+  both mark topics have delivered a mark published after it (each reader delivers in
+  order, so every earlier mark is known then), or at the end.  The vision node is off the
+  lockstep (the controller takes the head pose from the state), so the marks cannot time
+  its messages: they are logged at the state they answer, as on the embedded runtime --
+  ideal vision: ``/head_pose`` at its stamp; camera: an estimate or a ``frame_lost`` report
+  at the release instant of its image (``latency_s`` after it, on the period grid, from the
+  settings of the ``vision_mode`` report that comes first); ``vision_mode`` at its
+  ``t_ns``.  Where ``tf2_msgs`` is not
   installed (the PyPI wheels) nobody can publish ``/tf`` and ``/tf_static``; the recorder
   then derives them from the recorded state as the embedded graph publishes them (the
   plant's world -> pelvis every ``tf_decimation`` periods and at the end of the run,
@@ -54,6 +62,8 @@ _STAMP = struct.Struct('<iI').unpack_from
 #: what the recorder asks of every topic on rclpy: nothing may be dropped
 RECORD_QOS = QosProfile(depth=1, history='keep_all')
 DERIVED = ('/tf', '/tf_static', '/robot_description')
+#: the vision node's topics: off the lockstep, timed by the state they answer (module doc)
+VISION_TOPICS = ('/head_pose', '/head_pose/status')
 
 
 class RecorderNode(NodeBase):
@@ -103,6 +113,7 @@ class RecorderNode(NodeBase):
             raise ParamError(f"{fqn}: parameter 'derive_tf' must be auto, true or false, got "
                              f'{derive!r}', name='derive_tf')
         tf_dec = par('tf_decimation', 50).value
+        self._config = par('config', '').value if self.runtime != EMBEDDED else ''
         rsp_hz = par('publish_frequency', 100.0).value
         if self.runtime == EMBEDDED:
             # the bag's own tap: one call per message, straight into the chunk in progress
@@ -115,15 +126,19 @@ class RecorderNode(NodeBase):
                                 and not M.rclpy_available('tf2_msgs/msg/TFMessage')):
             from .plant_node import model_for
 
-            model = model_for(par('config', '').value)
+            model = model_for(self._config)
             self.derive = TfDerivation(model, tf_decimation=tf_dec, publish_frequency=rsp_hz)
             self.get_logger().warning(
                 'tf2_msgs is not installed: /tf, /tf_static and /robot_description are '
                 'derived from the recorded state (as the plant and robot_state_publisher '
                 'publish them)')
-        self._clock_w: List[int] = []      # source timestamps of the /clock messages
-        self._clock_t: List[int] = []      # their stamps
+        self._mark_w: List[int] = []       # source timestamps of the time marks (sorted)
+        self._mark_t: List[int] = []       # their stamps
+        self._mark_last = {n: -1 for n in T.TIME_MARK_TOPICS}   # newest mark per topic
         self._pending: List[tuple] = []    # (source timestamp, topic, cdr) not yet timed
+        self._vision_pending: List[tuple] = []   # (topic, cdr) until the vision mode is known
+        self._vision_release = None        # image time -> log time, once the mode is known
+        self._dt_ns = None
         self._last_rx = time.monotonic()
         self._run_end = None
         for n, (type_name, _) in self.topics.items():
@@ -142,42 +157,108 @@ class RecorderNode(NodeBase):
 
     # ---------------------------------------------------------------- rclpy
     def _raw_callback(self, topic):
-        if topic == '/clock':
+        derive = self.derive
+        if topic in T.TIME_MARK_TOPICS:
+            on_state = derive is not None and topic == '/joint_states'
+
             def cb(data, info):
                 self._last_rx = time.monotonic()
                 w = info['source_timestamp']
                 sec, nsec = _STAMP(data, 4)
-                self._clock_w.append(w)
-                self._clock_t.append(sec * 1_000_000_000 + nsec)
-                self.bag.write(topic, data, self._clock_t[-1])
-                self._resolve(w)
+                t = sec * 1_000_000_000 + nsec
+                mw = self._mark_w
+                if not mw or w > mw[-1]:
+                    mw.append(w)
+                    self._mark_t.append(t)
+                else:       # the other mark topic delivered a later one first
+                    i = bisect.bisect_right(mw, w)
+                    mw.insert(i, w)
+                    self._mark_t.insert(i, t)
+                self.bag.write(topic, data, t)
+                if on_state:
+                    for dtopic, dt, ddata in derive.on_state(data):
+                        self.bag.write(dtopic, ddata, dt)
+                last = self._mark_last
+                last[topic] = w
+                self._resolve(min(last.values()))
             return cb
-        derive = self.derive
-        on_state = derive is not None and topic in ('/joint_states', '/support/joint_states')
+
+        if topic in VISION_TOPICS:
+            def cb(data, info):
+                self._last_rx = time.monotonic()
+                self._vision_pending.append((info['source_timestamp'], topic, data))
+                self._resolve_vision()
+            return cb
 
         def cb(data, info):
             self._last_rx = time.monotonic()
             self._pending.append((info['source_timestamp'], topic, data))
-            if on_state:
-                for dtopic, t, ddata in derive.on_state(topic, data):
-                    self.bag.write(dtopic, ddata, t)
-            elif topic == '/gait/events' and b'run_end' in data:
+            if topic == '/gait/events' and b'run_end' in data:
                 self._run_end = data
         return cb
 
-    def _time_of(self, w: int) -> int:
-        """Sim time at source timestamp ``w``: the stamp of the last /clock published at or
-        before it (0 before the first, as use_sim_time before /clock)."""
-        i = bisect.bisect_right(self._clock_w, w)
-        return self._clock_t[i - 1] if i else 0
+    def _status(self, data):
+        from rclpy.serialization import deserialize_message
 
-    def _resolve(self, w_clock: Optional[int]):
-        """Write the pending messages published before ``w_clock`` (None: all)."""
+        from vla_biped.ros import messages as M
+
+        return deserialize_message(data, M.message_class('diagnostic_msgs/msg/DiagnosticStatus',
+                                                         'rclpy'))
+
+    def _resolve_vision(self, final: bool = False):
+        """Write the vision node's messages at the state they answer (module doc); at the
+        end, those still untimed (no ``vision_mode`` report came) by the time marks."""
+        if self._vision_release is None:
+            for _w, topic, data in self._vision_pending:
+                if topic != '/head_pose/status':
+                    continue
+                m = self._status(data)
+                if m.name != 'vision_mode':
+                    continue
+                vals = {kv.key: kv.value for kv in m.values}
+                if m.message == 'camera':
+                    if self._dt_ns is None:
+                        from .plant_node import model_for
+                        self._dt_ns = int(model_for(self._config).config.sampling_time_ns)
+                    lat, dt = int(round(float(vals.get('latency_s', 0.0)) * 1e9)), self._dt_ns
+                    self._vision_release = lambda s, lat=lat, dt=dt: -(-(s + lat) // dt) * dt
+                else:
+                    self._vision_release = lambda s: s
+                break
+        if self._vision_release is None and not final:
+            return
+        for w, topic, data in self._vision_pending:
+            if self._vision_release is None:
+                t = self._time_of(w)
+            elif topic == '/head_pose':
+                sec, nsec = _STAMP(data, 4)
+                t = self._vision_release(sec * 1_000_000_000 + nsec)
+            else:
+                m = self._status(data)
+                vals = {kv.key: kv.value for kv in m.values}
+                try:
+                    t = int(vals.get('t_ns', ''))
+                except ValueError:
+                    t = self._time_of(w)
+                else:
+                    if m.name != 'vision_mode':
+                        t = self._vision_release(t)
+            self.bag.write(topic, data, t)
+        self._vision_pending = []
+
+    def _time_of(self, w: int) -> int:
+        """Sim time at source timestamp ``w``: the stamp of the last time mark published at
+        or before it (0 before the first, as use_sim_time before /clock)."""
+        i = bisect.bisect_right(self._mark_w, w)
+        return self._mark_t[i - 1] if i else 0
+
+    def _resolve(self, w_mark: Optional[int]):
+        """Write the pending messages published before ``w_mark`` (None: all)."""
         if not self._pending:
             return
         keep = []
         for item in self._pending:
-            if w_clock is None or item[0] < w_clock:
+            if w_mark is None or item[0] < w_mark:
                 self.bag.write(item[1], item[2], self._time_of(item[0]))
             else:
                 keep.append(item)
@@ -207,6 +288,7 @@ class RecorderNode(NodeBase):
             self._tap = None
         if self.runtime != EMBEDDED and not self.bag.closed:
             self._resolve(None)
+            self._resolve_vision(final=True)
             if self.derive is not None:
                 for topic, t, data in self.derive.final(self._run_end):
                     self.bag.write(topic, data, t)
@@ -259,8 +341,6 @@ class TfDerivation:
         self.wire = Wire('embedded')
         self._ser_tf = SERIALIZERS['tf2_msgs/msg/TFMessage']
         self._ser_str = SERIALIZERS['std_msgs/msg/String']
-        self._js: Dict[int, object] = {}       # stamp -> /joint_states waiting for its support
-        self._sup: Dict[int, object] = {}
         self._next_rsp = 0
         self._index = None
         self._trees = {}
@@ -269,8 +349,7 @@ class TfDerivation:
         self._WR = np.zeros((n, 3, 3))
         self._Wp = np.zeros((n, 3))
         self._plant_done = set()
-        self._rsp_wait = {}
-        self._last = None                       # (stamp, js, sup) of the newest state
+        self._last = None                       # (stamp, js) of the newest state
 
     def static(self):
         """(topic, log time, cdr) of /robot_description and /tf_static (at t = 0)."""
@@ -279,36 +358,17 @@ class TfDerivation:
         return [('/robot_description', 0, self._ser_str(self.wire.string(self.urdf))),
                 ('/tf_static', 0, self._ser_tf(tf))]
 
-    def on_state(self, topic: str, data: bytes):
-        """Derived (topic, log time, cdr) for a /joint_states or /support/joint_states."""
+    def on_state(self, data: bytes):
+        """Derived (topic, log time, cdr) for a /joint_states (the full state)."""
         sec, nsec = _STAMP(data, 4)
         t = sec * 1_000_000_000 + nsec
         k = t // self.dt_ns
-        plant_due = k % self.tf_dec == 0
-        rsp_due = topic == '/joint_states' and t >= self._next_rsp
-        box = self._js if topic == '/joint_states' else self._sup
-        box[t] = data
-        other = self._sup if topic == '/joint_states' else self._js
         out = []
-        if rsp_due:
-            item = self._rsp_tf(t, data)
-            if plant_due and t not in self._plant_done:
-                self._rsp_wait[t] = item     # the plant publishes its /tf first
-            else:
-                out.append(item)
-        if t in other:
-            js, sup = (data, other.pop(t)) if topic == '/joint_states' else (other.pop(t), data)
-            box.pop(t, None)
-            self._last = (t, js, sup)
-            if plant_due:
-                out.insert(0, self._plant_tf(t, js, sup))
-                if t in self._rsp_wait:
-                    out.append(self._rsp_wait.pop(t))
-        # keep only what can still be paired (the two topics arrive in either order)
-        for d in (self._js, self._sup):
-            if len(d) > 64:
-                for old in sorted(d)[:-64]:
-                    del d[old]
+        self._last = (t, data)
+        if k % self.tf_dec == 0 and t not in self._plant_done:
+            out.append(self._plant_tf(t, data))      # the plant publishes its /tf first
+        if t >= self._next_rsp:
+            out.append(self._rsp_tf(t, data))
         return out
 
     def final(self, run_end_cdr: Optional[bytes]):
@@ -321,10 +381,10 @@ class TfDerivation:
 
         ev = deserialize_message(run_end_cdr, M.message_class(
             'diagnostic_msgs/msg/DiagnosticStatus', 'rclpy'))
-        t, js, sup = self._last
+        t, js = self._last
         if ev.message not in ('duration', 'fall') or t in self._plant_done:
             return []
-        return [self._plant_tf(t, js, sup)]
+        return [self._plant_tf(t, js)]
 
     def _decode(self, data):
         from rclpy.serialization import deserialize_message
@@ -333,15 +393,15 @@ class TfDerivation:
 
         return deserialize_message(data, M.message_class('sensor_msgs/msg/JointState', 'rclpy'))
 
-    def _plant_tf(self, t, js_data, sup_data):
+    def _plant_tf(self, t, js_data):
         from biped_sim import contact as C
         from biped_sim import kernel as K
         from biped_sim.tree import Root
 
         from .plant_node import BASE, WORLD, TreeInfo
 
-        js, sup = self._decode(js_data), self._decode(sup_data)
-        side, pivot = T.parse_frame(sup.header.frame_id)
+        js = self._decode(js_data)
+        side, pivot = T.parse_frame(js.header.frame_id)
         root = Root(side, pivot)
         hit = self._trees.get(root)
         if hit is None:
@@ -349,8 +409,10 @@ class TfDerivation:
             hit = self._trees[root] = (K.pack(tree), TreeInfo.of(tree, 'head_top'), tree.n)
         kt, info, n = hit
         q = np.zeros(n)
-        q[info.perm] = info.sgn * np.asarray(js.position, dtype=np.float64)
-        spos = sup.position
+        pos = np.asarray(js.position, dtype=np.float64)
+        nj = len(T.JOINT_NAMES)
+        q[info.perm] = info.sgn * pos[:nj]
+        spos = pos[nj:]
         q[0], q[1] = spos[3], spos[4]
         W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
         K._joint_transforms(kt, q, self._ws.R, self._ws.ph)

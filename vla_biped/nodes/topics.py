@@ -13,8 +13,9 @@ Conventions used by every topic:
   (``left_toe``, ``right_heel``, ``head_top`` ...);
 * joints: the 16 anatomical joints in the fixed order :data:`JOINT_NAMES` (the URDF's,
   pelvis outward), angles in the anatomical convention [rad]; the support foot's contact
-  state (the two passive coordinates y1, q1 and where the tree's ground frame sits) is the
-  separate virtual-joint state :data:`SUPPORT_JOINT_NAMES`.
+  state (the two passive coordinates y1, q1 and where the tree's ground frame sits) is
+  carried by the virtual joints :data:`SUPPORT_JOINT_NAMES`, which follow the 16 in
+  ``/joint_states`` (:data:`STATE_JOINT_NAMES`): the state is one message per period.
 """
 
 from __future__ import annotations
@@ -51,13 +52,28 @@ JOINT_NAMES: Tuple[str, ...] = (
     'waist', 'trunk_pitch', 'trunk_roll', 'right_shoulder', 'right_elbow', 'right_wrist',
     'left_shoulder', 'left_elbow', 'left_wrist', 'neck')
 
-#: Virtual joints of /support/joint_states: the tree's ground frame in the world
+#: Virtual joints of the floating root (after the 16 of /joint_states, and in
+#: /gait/exchange_state): the tree's ground frame in the world
 #: (``Plant.W_p_root``, x/y/z [m], velocity 0: it moves only at a re-rooting), the slip of
 #: the support contact along y (tree coordinate y1 [m]) and the pivot about x at the support
 #: toe or heel (q1 [rad]).  ``header.frame_id`` names the support pivot frame, e.g.
 #: ``left_toe``: the support side and pivot of the tree the plant integrates.
 SUPPORT_JOINT_NAMES: Tuple[str, ...] = ('support_x', 'support_y', 'support_z', 'support_slip',
                                         'support_pivot')
+
+#: The names of /joint_states (and /gait/exchange_state): the full state of the plant.
+STATE_JOINT_NAMES: Tuple[str, ...] = JOINT_NAMES + SUPPORT_JOINT_NAMES
+
+#: How the recorder times a message on rclpy (the embedded runtime's taps see the same sim
+#: time): its log time is the stamp of the last ``/clock`` or ``/joint_states`` the plant
+#: published before it.  The plant publishes, per period k: ``/clock`` (when due, or when
+#: anything else precedes the state), the events and on-change messages, ``/joint_states``,
+#: then the decimated topics; so everything published between the state at t_k and the one
+#: at t_k+1 (the command, the exchange state, the decimated topics) is logged at t_k.
+CLOCK_RULE = 'last /clock or /joint_states'
+
+#: Topics whose messages mark simulated time for the recorder (CLOCK_RULE).
+TIME_MARK_TOPICS: Tuple[str, ...] = ('/clock', '/joint_states')
 
 #: Layout of /energy (one labelled dimension of size 1 per element) [J].
 ENERGY_FIELDS: Tuple[str, ...] = (
@@ -113,7 +129,7 @@ class Topic:
     type: str
     publishers: Tuple[str, ...]
     subscribers: Tuple[str, ...]
-    rate: str                 # 'step' | 'control' | 'change' | 'event' | 'once' | 'decimated'
+    rate: str                 # 'step' | 'control' | 'change' | 'event' | 'once' | 'decimated' | 'vision'
     rate_param: str           # the plant/rsp parameter that sets a decimated rate, or ''
     qos: QosProfile
     description: str
@@ -129,6 +145,8 @@ class Topic:
             'once': 'once, at start',
             'decimated': f'every `{self.rate_param}` periods (default {self.rate_default}: '
                          f'{5000 / max(self.rate_default, 1):g} Hz)',
+            'vision': 'ideal: with /head_pose/ground_truth (`ground_truth_decimation`, default '
+                      '100 Hz); camera: the frame rate',
         }[self.rate]
 
     @property
@@ -143,28 +161,33 @@ _R100 = QosProfile(depth=100)
 _LATCH = QosProfile(depth=1, durability='transient_local')
 
 TOPICS: Tuple[Topic, ...] = (
-    Topic('/clock', 'rosgraph_msgs/msg/Clock', ('plant',), ('*',), 'step', '',
-          QosProfile(depth=1),
-          'simulated time t_k; every node runs on it (use_sim_time)'),
+    Topic('/clock', 'rosgraph_msgs/msg/Clock', ('plant',), ('*',), 'decimated',
+          'clock_decimation', QosProfile(depth=1),
+          'simulated time t_k; every node runs on it (use_sim_time).  Also at every period '
+          'whose state is preceded by an event or on-change message (/gait/*), and at the end '
+          'of the run, so that the recorder times those (CLOCK_RULE)', 5),
     Topic('/joint_states', 'sensor_msgs/msg/JointState', ('plant',),
           ('controller', 'robot_state_publisher'), 'step', '', _R10,
-          'the 16 anatomical joints (JOINT_NAMES): position [rad], velocity [rad/s] at t_k; '
-          'effort [N m] = the input torque applied over the period that ended at t_k '
-          '(ros2_control: the effort state interface; 0 at t = 0)'),
-    Topic('/support/joint_states', 'sensor_msgs/msg/JointState', ('plant',), ('controller',),
-          'step', '', _R10,
-          'the floating root: SUPPORT_JOINT_NAMES = tree ground frame x/y/z in W [m], slip y1 '
-          '[m], pivot q1 [rad] (+ rates); frame_id = support pivot frame (left_toe ...)'),
+          'the full state at t_k, the one message per period the controller needs: the 16 '
+          'anatomical joints (JOINT_NAMES) then the 5 virtual joints of the floating root '
+          '(SUPPORT_JOINT_NAMES: tree ground frame x/y/z in W [m], slip y1 [m], pivot q1 '
+          '[rad]); position, velocity at t_k; effort [N m] = the input torque applied over the '
+          'period that ended at t_k (ros2_control: the effort state interface; 0 at t = 0; 0 '
+          'for the virtual joints); frame_id = the support pivot frame (left_toe ...). '
+          'robot_state_publisher and viewers use the URDF joints and ignore the virtual ones'),
     Topic('/head_pose/ground_truth', 'geometry_msgs/msg/PoseStamped', ('plant',), ('vision',),
-          'step', '', _R10,
+          'decimated', 'ground_truth_decimation', _R10,
           'true pose of psi\'s head point (`psi_point`, head_top) in `world`: position of the '
-          'point, orientation of the head link'),
+          'point, orientation of the head link (the same as the forward kinematics of '
+          '/joint_states, bit for bit)', 50),
     Topic('/head_pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', ('vision',),
-          ('controller',), 'step', '', _R10,
-          'the head-pose measurement the controller uses, stamped with the image time '
-          '(ideal: the true pose of every state, zero covariance; camera: one estimate per '
-          'good frame at `frame_rate_hz`, published `latency_s` after its image, covariance '
-          'x y z [m] then rotation vector x y z [rad], world)'),
+          ('controller',), 'vision', '', _R10,
+          'the head-pose measurement, stamped with the image time (ideal: the true pose of '
+          'each /head_pose/ground_truth, zero covariance -- the controller takes the same pose '
+          'from the state, `head_source: state`; camera: one estimate per good frame at '
+          '`frame_rate_hz`, published `latency_s` after its image, covariance x y z [m] then '
+          'rotation vector x y z [rad], world; the controller uses the newest, '
+          '`head_source: estimate`)'),
     Topic('/head_pose/status', 'diagnostic_msgs/msg/DiagnosticStatus', ('vision',), (),
           'event', '', _R100,
           'the vision node\'s reports: name `vision_mode` (OK, once at the first state: mode '

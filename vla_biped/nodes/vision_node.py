@@ -3,10 +3,16 @@
 ``mode: ideal`` (the default, the paper's assumption that psi is "given directly"): the
 measurement is the true pose of the head point that the plant publishes on
 ``/head_pose/ground_truth`` -- same stamp, same pose, zero covariance -- republished as
-``geometry_msgs/PoseWithCovarianceStamped`` on ``/head_pose``, which the controller uses.
+``geometry_msgs/PoseWithCovarianceStamped`` on ``/head_pose``, at the ground truth's rate
+(the plant's ``ground_truth_decimation``, default 100 Hz).  The controller takes the same
+pose from the state (``head_source: state``), so this node is off the lockstep's critical
+path; ``head_source: vision`` waits for it instead (then ``ground_truth_decimation: 1``).
 
 ``mode: camera``: a simulated head camera looks at a known 3-D target and the pose is
-recovered by model-based matching (:mod:`biped_vision.simulated`: pinhole camera,
+recovered by model-based matching.  The camera sees the true head pose of every state: this
+node takes ``/joint_states`` (the full state) and computes the pose of the head point
+``psi_point`` with the plant's kinematics -- what the plant would publish as ground truth,
+bit for bit -- at the camera's capture and release instants (:mod:`biped_vision.simulated`: pinhole camera,
 ``pixel_noise_px``, ``frame_rate_hz``, ``latency_s``, ``seed``, ``target``: ahead |
 overhead).  Each good estimate is
 published on ``/head_pose`` stamped with its **image** time (not the publish time), with the
@@ -52,10 +58,19 @@ class VisionNode(NodeBase):
             raise ParamError(f"{fqn}: parameter 'mode' must be one of {MODES}, got {self.mode!r}",
                              name='mode')
         self.vision = None
+        self.psi_point = par('psi_point', '').value
         if settings.camera:
             if model is None:
                 from .plant_node import model_for
                 model = model_for(par('config', '').value)
+            if not self.psi_point:
+                self.psi_point = str(model.config.choice('psi_point'))
+            if self.psi_point not in ('head_top', 'head_centre'):
+                raise ParamError(f"{fqn}: parameter 'psi_point' must be head_top or "
+                                 f"head_centre, got {self.psi_point!r}", name='psi_point')
+            self.model = model
+            self._trees = {}
+            self._next_call = 0
             try:
                 self.vision = SimulatedVision(settings, dt_ns=int(model.config.sampling_time_ns))
             except VisionConfigError as exc:
@@ -86,6 +101,9 @@ class VisionNode(NodeBase):
             self._zero_cov = np.zeros(36)
 
     def _subscribe(self):
+        if self.vision is not None:
+            js = T.topic('/joint_states')
+            self.create_subscription(js.type, js.name, self._on_state, js.qos)
         gt = T.topic('/head_pose/ground_truth')
         self.create_subscription(gt.type, gt.name, self._on_truth, gt.qos)
 
@@ -105,14 +123,13 @@ class VisionNode(NodeBase):
         self._announced = True
 
     def _on_truth(self, msg):
+        if self.vision is not None:
+            return            # camera: the head pose comes from the state
         self.frames += 1
         st = msg.header.stamp
         t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
         if not self._announced:
             self._announce(t)
-        if self.vision is not None:
-            self._camera(t, msg)
-            return
         if self.runtime == EMBEDDED:
             # messages are shared by reference and never mutated: the pose object is reused
             out = self._PoseCovStamped(header=msg.header,
@@ -125,10 +142,50 @@ class VisionNode(NodeBase):
         self.published += 1
         self._pub.publish(out)
 
-    def _camera(self, t: int, msg):
-        p, o = msg.pose.position, msg.pose.orientation
-        R = matrix_from_quat((o.x, o.y, o.z, o.w))
-        est = self.vision.update(t_ns=t, W_R_H=R, W_p_H=np.array((p.x, p.y, p.z)))
+    def _on_state(self, msg):
+        """Camera: the true head pose of the state at its stamp (the camera's instants)."""
+        self.frames += 1
+        st = msg.header.stamp
+        t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+        if not self._announced:
+            self._announce(t)
+        if t < self._next_call:
+            return
+        p, quat = self._head_pose(msg)
+        self._next_call = self.vision.next_call_ns(t)
+        self._camera(t, p, matrix_from_quat(quat))
+
+    def _head_pose(self, msg):
+        """(position, quaternion) of the head point: the plant's ground truth, bit for bit
+        (the same compiled kinematics on the same tree coordinates)."""
+        from biped_sim import contact as C
+        from biped_sim import kernel as K
+        from biped_sim.frames import point_world
+        from biped_sim.tree import Root
+
+        from .plant_node import TreeInfo
+
+        frame = msg.header.frame_id
+        hit = self._trees.get(frame)
+        if hit is None:
+            tree = self.model.tree(Root(*T.parse_frame(frame)))
+            n = tree.n
+            hit = self._trees[frame] = (K.pack(tree), TreeInfo.of(tree, self.psi_point),
+                                        K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3)),
+                                        np.zeros(n))
+        kt, info, ws, WR, Wp, q = hit
+        pos = np.asarray(msg.position, dtype=np.float64)
+        nj = len(T.JOINT_NAMES)
+        q[info.perm] = info.sgn * pos[:nj]
+        q[0], q[1] = pos[nj + 3], pos[nj + 4]
+        W = np.array(pos[nj:nj + 3])
+        K._joint_transforms(kt, q, ws.R, ws.ph)
+        C.world_frames(kt, ws, WR, Wp)
+        head = point_world(WR, Wp, info.head_body, info.head_off, W)
+        return head, quat_from_matrix(WR[info.head_body])
+
+    def _camera(self, t: int, p, R):
+        est = self.vision.update(t_ns=t, W_R_H=R, W_p_H=np.array((p[0], p[1], p[2])))
         if est is None:
             return
         if est.lost:
@@ -137,7 +194,7 @@ class VisionNode(NodeBase):
             return
         self.published += 1
         self._pub.publish(self.wire.pose_cov_stamped(
-            int(est.t_ns), msg.header.frame_id, est.W_p_H, quat_from_matrix(est.W_R_H),
+            int(est.t_ns), 'world', est.W_p_H, quat_from_matrix(est.W_R_H),
             est.covariance))
 
 

@@ -20,7 +20,10 @@ An :class:`EmbeddedContext` is one ROS graph in one process and one thread:
   message after publishing it;
 * the clock is simulated time: ``/clock`` (``rosgraph_msgs/msg/Clock``) sets it when a
   message is published there; before the first one it is 0, as rclpy's ROS time with
-  ``use_sim_time`` before ``/clock``.  Every node has ``use_sim_time`` declared ``True``;
+  ``use_sim_time`` before ``/clock``.  The owner of simulated time may also move it between
+  two (decimated) ``/clock`` messages with :meth:`EmbeddedContext.set_time` (the plant, at
+  each state it publishes: what the recorder reconstructs on rclpy from the state's
+  stamp).  Every node has ``use_sim_time`` declared ``True``;
 * taps (:meth:`EmbeddedContext.add_tap`) see every published message with the sim time of
   its publication -- the bag recorder uses them.
 """
@@ -278,6 +281,11 @@ class EmbeddedContext:
     def now_ns(self) -> int:
         """Current simulated time in ns (set by the latest ``/clock`` message)."""
         return self._now_ns
+
+    def set_time(self, t_ns: int):
+        """Move simulated time to ``t_ns`` without a ``/clock`` message (the time owner's
+        state of ``t_ns`` is going out: taps log at it from now on)."""
+        self._now_ns = t_ns
 
     def publish_clock(self, t_ns: int):
         """Publish ``rosgraph_msgs/msg/Clock`` at ``t_ns`` on ``/clock`` (advances the time)."""
