@@ -20,8 +20,8 @@ plant:
     max_missed_commands: 10    # consecutive timeouts that end the run (controller lost)
     tf_decimation: 50          # /tf every 50 periods (100 Hz)
     contact_decimation: 10     # /contact/* every 10 periods (500 Hz)
-    energy_decimation: 50      # /energy every 50 periods (100 Hz), and at the end
-    clock_decimation: 5        # /clock every 5 periods (1 kHz), and before any event / on-change message
+    energy_decimation: 500     # /energy every 500 periods (10 Hz: 2.5 ms of Python kinematics each), and at the end
+    clock_decimation: 50       # /clock every 50 periods (100 Hz), and before any event / on-change message
     ground_truth_decimation: 50  # /head_pose/ground_truth every 50 periods (100 Hz); 1 for head_source vision
 
 controller:

@@ -189,3 +189,51 @@ def test_mcap_writer_is_byte_identical_to_the_mcap_library(compression):
     reader = make_reader(io.BytesIO(fast))
     assert reader.get_summary().statistics.message_count == \
         sum(1 for _ in reader.iter_messages())
+
+
+def test_rclpy_cdr_in_and_out_of_the_lockstep():
+    """The per-period messages the nodes publish and take as CDR on rclpy
+    (``wire.joint_state_cdr``, ``float64_array_cdr``, ``JointStateDecoder``,
+    ``Float64ArrayDecoder``): rclpy deserializes what they write, they decode what rclpy
+    writes (its padding is uninitialized: not compared), for changing layouts."""
+    from vla_biped.ros.runtime import rclpy_importable
+    if not rclpy_importable():
+        pytest.skip('rclpy is not installed')
+    import numpy as np
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from vla_biped.nodes import topics as T
+    from vla_biped.nodes.wire import (CdrDecodeError, Float64ArrayDecoder, JointStateDecoder,
+                                      float64_array_cdr, joint_state_cdr)
+
+    rng = np.random.default_rng(5)
+    dec = JointStateDecoder()
+    for frame in ('left_toe', 'right_heel', '', 'left_toe'):
+        for n, with_effort in ((21, True), (16, False), (21, False), (21, True)):
+            names = T.STATE_JOINT_NAMES[:n]
+            p, v = rng.normal(size=n), rng.normal(size=n)
+            e = rng.normal(size=n) if with_effort else np.zeros(0)
+            t = int(rng.integers(0, 2**40))
+            cdr = joint_state_cdr(t, frame, names, p, v, e)
+            ref = deserialize_message(cdr, JointState)
+            for got in (dec(cdr), dec(serialize_message(ref))):
+                assert got.header.frame_id == ref.header.frame_id == frame
+                assert list(got.name) == list(ref.name) == list(names)
+                assert got.header.stamp.sec * 10**9 + got.header.stamp.nanosec == t
+                for a, b, want in ((got.position, ref.position, p), (got.velocity, ref.velocity, v),
+                                   (got.effort, ref.effort, e)):
+                    assert np.array_equal(a, np.array(b)) and np.array_equal(a, want)
+    fdec = Float64ArrayDecoder()
+    for dims in ([('joints', 16, 16)], [], [('a', 2, 2), ('bcd', 8, 1)], [('joints', 16, 16)]):
+        for n in (16, 0, 3):
+            x = rng.normal(size=n)
+            cdr = float64_array_cdr(x, dims)
+            ref = deserialize_message(cdr, Float64MultiArray)
+            assert [(d.label, d.size, d.stride) for d in ref.layout.dim] == [tuple(d) for d in dims]
+            assert np.array_equal(fdec(cdr), x) and np.array_equal(fdec(serialize_message(ref)), x)
+    with pytest.raises(CdrDecodeError):
+        JointStateDecoder()(joint_state_cdr(0, 'x', ('a',), [1.0], [1.0], [1.0])[:-8])
+    with pytest.raises(CdrDecodeError):
+        Float64ArrayDecoder()(float64_array_cdr([1.0, 2.0], [('j', 2, 2)])[:-8])

@@ -141,14 +141,14 @@ def test_bag_holds_every_topic_at_its_rate(run):
     # decimated at the plant's defaults, and the final state (n periods: states 0..n)
     assert counts['/head_pose/ground_truth'] == n // 50 + 1 + (n % 50 != 0)
     assert counts['/head_pose'] == counts['/head_pose/ground_truth']     # ideal vision
-    assert counts['/energy'] == n // 50 + 1 + (n % 50 != 0)
-    # /clock: every 5 periods, and at each state preceded by an event or on-change message
+    assert counts['/energy'] == n // 500 + 1 + (n % 500 != 0)
+    # /clock: every 50 periods, and at each state preceded by an event or on-change message
     # (and at the end): never more than one per period, each at a state's stamp
     clock_t = [m.msg.clock.sec * 10**9 + m.msg.clock.nanosec for m in msgs if m.topic == '/clock']
     state_t = [stamp(m.msg) for m in msgs if m.topic == '/joint_states']
     assert len(set(clock_t)) == len(clock_t) and set(clock_t) <= set(state_t)
-    assert set(range(0, n + 1, 5)) <= {t // 200000 for t in clock_t}
-    assert n // 5 + 1 <= len(clock_t) < n // 2
+    assert set(range(0, n + 1, 50)) <= {t // 200000 for t in clock_t}
+    assert n // 50 + 1 <= len(clock_t) < n // 5
     assert clock_t[-1] == res.plant.t_ns
     # an event or on-change message's period has its /clock (the recorder times it by that)
     before_state = {m.log_time_ns for m in msgs
@@ -167,7 +167,7 @@ def test_bag_holds_every_topic_at_its_rate(run):
     # the last /clock is the end of the run; log times are simulated time
     assert max(m.log_time_ns for m in msgs) == res.plant.t_ns
     clocks = [m.msg for m in msgs if m.topic == '/clock']
-    assert [c.clock.sec * 10**9 + c.clock.nanosec for c in clocks[:3]] == [0, 1000000, 2000000]
+    assert [c.clock.sec * 10**9 + c.clock.nanosec for c in clocks][0] == 0
 
 
 def test_rosbags_and_mcap_readers_agree(run):

@@ -135,7 +135,7 @@ def synthesize_bag(path, *, duration_s: float = 1.0, step_time_s: float = 0.1, m
             t = k * dt_ns
             kk = k % step_p
             final = k == n_per
-            if legacy or k % 5 == 0 or final or (k and kk == 0) or kk == step_p // 2:
+            if legacy or k % 50 == 0 or final or (k and kk == 0) or kk == step_p // 2:
                 put('/clock', w.clock(t), t)
             if k and kk == 0:
                 # support exchange at t: the state before re-rooting, then a new footstep

@@ -61,7 +61,7 @@ from biped_sim.tree import Root
 from . import topics as T
 from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
 from .plant_node import control_steps, model_for
-from .wire import Wire
+from .wire import JointStateDecoder, Wire, float64_array_cdr
 
 SIGNS = ('t2', 't3', 't5', 't6', 't7', 'w8')
 HEAD_SOURCES = ('vision', 'estimate', 'state')
@@ -160,6 +160,12 @@ class ControllerNode(NodeBase):
         for t in T.subscribed_by('controller'):
             if t.name == '/head_pose' and self.head_source == 'state':
                 continue      # the head point comes from the state
+            if t.name == '/joint_states' and self.runtime == RCLPY:
+                # the state as CDR, decoded by wire.JointStateDecoder (no rclpy message)
+                decode, on_js = JointStateDecoder(), self._on_joint_states
+                self.create_subscription(t.type, t.name, lambda cdr: on_js(decode(cdr)), t.qos,
+                                         raw=True)
+                continue
             self.create_subscription(t.type, t.name, subs[t.name], t.qos)
         self.subscribed = True
 
@@ -341,7 +347,10 @@ class ControllerNode(NodeBase):
                 self._vision_correction(tr, q, W, np.subtract(true, measured), tau)
         cmd = tr.sgn * tau[tr.perm]
         self.commands += 1
-        self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
+        if self.runtime == RCLPY:      # the CDR itself (wire.float64_array_cdr)
+            self._pub.publish(float64_array_cdr(cmd, _CMD_DIMS))
+        else:
+            self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
 
     def _estimate_state(self, tr: _Tree, frame: str, q, W):
         """Camera vision: the feedback at the first state, and at a change of support point

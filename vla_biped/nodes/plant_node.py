@@ -53,7 +53,7 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
-from .wire import Wire
+from .wire import CdrDecodeError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
 
 POLICIES = ('zero', 'hold')
 #: exit status of the plant process (and so of ``biped launch``) per end of the run
@@ -147,8 +147,8 @@ class PlantNode(NodeBase):
         self.startup_timeout_s = par('startup_timeout_s', 30.0).value
         self.tf_dec = _positive_int(self, 'tf_decimation', 50)
         self.contact_dec = _positive_int(self, 'contact_decimation', 10)
-        self.energy_dec = _positive_int(self, 'energy_decimation', 50)
-        self.clock_dec = _positive_int(self, 'clock_decimation', 5)
+        self.energy_dec = _positive_int(self, 'energy_decimation', 500)
+        self.clock_dec = _positive_int(self, 'clock_decimation', 50)
         self.gt_dec = _positive_int(self, 'ground_truth_decimation', 50)
 
         self.wait_for = wait_for_parameter(self)
@@ -161,7 +161,15 @@ class PlantNode(NodeBase):
                 "tf2_msgs is not installed: the plant does not publish /tf (the recorder "
                 "derives world -> pelvis from the state, at tf_decimation)")
         cmd = T.topic(T.COMMAND_TOPIC)
-        self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command, cmd.qos)
+        #: rclpy: the per-period messages go out and come in as CDR (vla_biped.nodes.wire)
+        self._raw = self.runtime == RCLPY
+        if self._raw:
+            self._decode_cmd = Float64ArrayDecoder()
+            self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command_cdr,
+                                                     cmd.qos, raw=True)
+        else:
+            self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command,
+                                                     cmd.qos)
 
         pl = self.plant = Plant(self.model)
         pl.on_exchange = self._on_exchange
@@ -315,8 +323,13 @@ class PlantNode(NodeBase):
         vel[nj + 4] = qd[1]
         eff = self._eff_buf()
         eff[:nj] = self._applied
-        pub['/joint_states'].publish(w.joint_state(
-            t, T.frame_of(side, pl.root.pivot), T.STATE_JOINT_NAMES, pos, vel, eff))
+        frame = T.frame_of(side, pl.root.pivot)
+        if self._raw:     # rclpy: the CDR itself (wire.joint_state_cdr), no message object
+            pub['/joint_states'].publish(joint_state_cdr(t, frame, T.STATE_JOINT_NAMES, pos,
+                                                         vel, eff))
+        else:
+            pub['/joint_states'].publish(w.joint_state(t, frame, T.STATE_JOINT_NAMES, pos, vel,
+                                                       eff))
         # decimated: after the state (the controller is computing meanwhile)
         if final is not None or k % self.energy_dec == 0:
             self._publish_energy()
@@ -338,7 +351,7 @@ class PlantNode(NodeBase):
     def _publish_clock(self, t: int):
         if t != self._clock_t:
             self._clock_t = t
-            self._pub['/clock'].publish(self.wire.clock(t))
+            self._pub['/clock'].publish(clock_cdr(t) if self._raw else self.wire.clock(t))
 
     _clock_t = -1
 
@@ -464,11 +477,26 @@ class PlantNode(NodeBase):
         self._publish_energy()
         self._finish(reason)
 
+    def _on_command_cdr(self, cdr: bytes):
+        if self.finished or not self.waiting:
+            self.stray_commands += 1
+            return
+        try:
+            data = self._decode_cmd(cdr)
+        except CdrDecodeError as exc:
+            self.bad_commands += 1
+            self._event(1, 'bad_command', f'undecodable: {exc}', self.plant.t_ns,
+                        self.plant.root.side)
+            return
+        self._on_data(data)
+
     def _on_command(self, msg):
         if self.finished or not self.waiting:
             self.stray_commands += 1
             return
-        data = np.asarray(msg.data, dtype=np.float64)
+        self._on_data(np.asarray(msg.data, dtype=np.float64))
+
+    def _on_data(self, data: np.ndarray):
         if data.shape != (len(T.JOINT_NAMES),) or not np.all(np.isfinite(data)):
             self.bad_commands += 1
             self._event(1, 'bad_command', f'{data.shape[0]} efforts, finite: '

@@ -141,11 +141,14 @@ class RecorderNode(NodeBase):
         self._dt_ns = None
         self._last_rx = time.monotonic()
         self._run_end = None
+        #: (rclpy subscription, callback) of every raw subscription, for :meth:`take_waiting`
+        self._raw_subs: List[tuple] = []
         for n, (type_name, _) in self.topics.items():
             if self.derive is not None and n in DERIVED:
                 continue
-            self.create_subscription(type_name, n, self._raw_callback(n), RECORD_QOS,
-                                     raw=True)
+            cb = self._raw_callback(n)
+            sub = self.create_subscription(type_name, n, cb, RECORD_QOS, raw=True)
+            self._raw_subs.append((sub._sub, cb))
         if self.derive is not None:
             for topic, t, data in self.derive.static():
                 if topic in self.topics:
@@ -264,6 +267,46 @@ class RecorderNode(NodeBase):
                 keep.append(item)
         self._pending = keep
 
+    def take_waiting(self, limit: int = 256) -> int:
+        """rclpy: take what is waiting on every subscription, up to ``limit`` messages a
+        topic, straight from the subscriptions (as the executor's own take does, without its
+        wait set and task per message); returns the messages taken."""
+        n = 0
+        for sub, cb in self._raw_subs:
+            handle = sub.handle
+            with handle:
+                for _ in range(limit):
+                    got = handle.take_message(sub.msg_type, True)
+                    if got is None:
+                        break
+                    cb(*got)
+                    n += 1
+        return n
+
+    #: run_node's spin: how long to sleep when nothing is waiting [s] (the recorder is off
+    #: the lockstep: a message may wait this long, and the messages then come in batches),
+    #: and how often the executor runs the node's other work (services, graph events) [s]
+    POLL_S = 0.002
+    EXECUTOR_S = 0.1
+
+    def spin_once(self, executor, timeout_sec: float):
+        """run_node's spin: take what is waiting on every subscription in one pass (see
+        :meth:`take_waiting`), sleep :attr:`POLL_S` when nothing was; every
+        :attr:`EXECUTOR_S` one non-blocking turn of the executor.  rclpy's
+        SingleThreadedExecutor costs a wait set and a task per message -- the recorder takes
+        two or three messages every 0.2 ms period and shares the cores with the lockstep --
+        and the EventsExecutor of rclpy 7.1.6 fails on raw subscriptions."""
+        _ = timeout_sec
+        n = self.take_waiting()
+        now = time.monotonic()
+        if now - self._exec_t > self.EXECUTOR_S:
+            self._exec_t = now
+            executor.spin_once(timeout_sec=0.0)
+        if not n:
+            time.sleep(self.POLL_S)
+
+    _exec_t = 0.0
+
     def drain(self, quiet_s: float = 0.3, max_s: float = 5.0):
         """Take what is still in flight (rclpy): spin until ``quiet_s`` without a message."""
         if self.runtime == EMBEDDED or self.bag.closed:
@@ -273,7 +316,8 @@ class RecorderNode(NodeBase):
         t0 = time.monotonic()
         self._last_rx = t0
         while rclpy.ok(context=self.ros_node.context) and time.monotonic() - t0 < max_s:
-            rclpy.spin_once(self.ros_node, timeout_sec=0.05)
+            if not self.take_waiting():
+                rclpy.spin_once(self.ros_node, timeout_sec=0.05)
             if time.monotonic() - self._last_rx > quiet_s:
                 break
 

@@ -165,7 +165,8 @@ TOPICS: Tuple[Topic, ...] = (
           'clock_decimation', QosProfile(depth=1),
           'simulated time t_k; every node runs on it (use_sim_time).  Also at every period '
           'whose state is preceded by an event or on-change message (/gait/*), and at the end '
-          'of the run, so that the recorder times those (CLOCK_RULE)', 5),
+          'of the run, so that the recorder times those (CLOCK_RULE); no node needs it '
+          'faster: each /clock costs every node a take (rclpy\'s TimeSource)', 50),
     Topic('/joint_states', 'sensor_msgs/msg/JointState', ('plant',),
           ('controller', 'robot_state_publisher'), 'step', '', _R10,
           'the full state at t_k, the one message per period the controller needs: the 16 '
@@ -235,7 +236,7 @@ TOPICS: Tuple[Topic, ...] = (
     Topic('/energy', 'std_msgs/msg/Float64MultiArray', ('plant',), (), 'decimated',
           'energy_decimation', _R10,
           'energy books at t_k [J] (ENERGY_FIELDS, one labelled dim each) and always at the '
-          'end of the run', 50),
+          'end of the run (the link energies cost 2.5 ms of Python kinematics each: 10 Hz)', 500),
 )
 
 TOPIC_BY_NAME: Dict[str, Topic] = {t.name: t for t in TOPICS}
@@ -310,14 +311,21 @@ def markdown() -> str:
            'sampling time T = 0.2 ms (5 kHz); decimations are plant parameters '
            '(config/params.yaml).', '',
            '## Rates: what is on the critical path', '',
-           'Per sampling period the lockstep waits for: the plant\'s state (`/joint_states` '
-           'and `/support/joint_states`, plus `/head_pose/ground_truth` -> vision -> '
-           '`/head_pose` with `head_source: vision`) and the controller\'s one command. '
-           '`/clock` goes out every period too (the recorder times every message by it). '
-           'Everything else is decimated (`/tf` 100 Hz, `/contact/*` 500 Hz, `/energy` 100 Hz) '
-           'or sent on change / per event. With ideal vision `head_source: state` takes the '
-           'vision hop off the critical path (the measurement equals the state\'s head point, '
-           'so the torques are the same).', '',
+           'Per sampling period the lockstep waits for one state message and one command: '
+           'the plant\'s `/joint_states` (the 16 joints, then the floating root\'s 5 virtual '
+           'joints; frame_id the support pivot frame) and the controller\'s '
+           '`/effort_controller/commands`. The controller takes the head point from the state '
+           '(`head_source: state`, the default: ideal vision, the paper\'s head pose "given '
+           'directly"; the same torques, bit for bit, as with the measurement), so the vision '
+           'node is off the critical path. Everything else is decimated -- `/clock` 1 kHz '
+           '(`clock_decimation` 5), `/head_pose/ground_truth` and so the ideal `/head_pose` '
+           '100 Hz (`ground_truth_decimation` 50), `/tf` 100 Hz, `/contact/*` 500 Hz, '
+           '`/energy` 10 Hz -- or sent on change / per event. `head_source: vision` waits '
+           'for the vision node\'s `/head_pose` of every state instead (three hops: set '
+           '`plant:ground_truth_decimation:=1`). Camera vision: the vision node takes '
+           '`/joint_states` (the camera sees the true head pose of every state, by the '
+           'plant\'s kinematics) and the controller uses the newest estimate '
+           '(`head_source: estimate`), not waiting for it.', '',
            f'QoS: every writer of a volatile topic keeps the last {WRITER_DEPTH} samples '
            '(`topics.writer_qos`), so a reliable reader that falls behind (the recorder, on '
            'loaded cores) has 0.2 s of slack before a sample could be overwritten unacknowledged; '
@@ -336,9 +344,12 @@ def markdown() -> str:
                    f'{t.rate_text} | {t.qos_text} | {_cell(t.description)} |')
     out += ['', 'Every topic is recorded (the recorder subscribes to all of them).', '',
             '## Layouts', '',
-            f'* `/joint_states` and `/effort_controller/commands` joint order: '
-            f'{", ".join(JOINT_NAMES)}.',
-            f'* `/support/joint_states` names: {", ".join(SUPPORT_JOINT_NAMES)}.',
+            f'* `/joint_states` and `/gait/exchange_state` names (STATE_JOINT_NAMES): '
+            f'{", ".join(STATE_JOINT_NAMES)}; `/effort_controller/commands` the first 16 '
+            f'({", ".join(JOINT_NAMES)}). The last 5 are the virtual joints of the floating '
+            'root (not in the URDF: robot_state_publisher and Foxglove ignore them); a bag of '
+            'the previous layout (16 names, the root on `/support/joint_states`, the ground '
+            'truth every period) is still read by `biped analyze`.',
             f'* `/energy` dims (label, size 1, stride 1), in order: {", ".join(ENERGY_FIELDS)}. '
             '`mechanical` = E_Q = potential + rotational + translational (Eqs. 27-30); '
             '`input` = E_input (Eq. 25); the residual of the books is '
@@ -349,11 +360,14 @@ def markdown() -> str:
     for k, (level, text) in EVENT_KINDS.items():
         out.append(f'  * `{k}` ({lv[level]}): {text}')
     out += ['', '## Lockstep and time', '',
-            '* The plant publishes the state at t_k (`/clock` first, `/joint_states` last) and, '
+            '* The plant publishes the state at t_k -- `/clock` when due (every '
+            '`clock_decimation` periods) or when anything else precedes the state, then the '
+            'events, footsteps, support side and gait mode (the controller reads them before '
+            'the state), then `/joint_states`, then the decimated topics -- and, '
             'at a control instant (t_k a multiple of `control_period`), waits for the '
             'controller\'s command before it integrates [t_k, t_k+1); between control instants '
-            'it holds the last command (zero-order hold). The controller answers the state '
-            'set {/joint_states, /support/joint_states, /head_pose} of one stamp.',
+            'it holds the last command (zero-order hold). The controller answers each '
+            '`/joint_states` (with `head_source: vision` also the `/head_pose` of its stamp).',
             '* If no command comes within `command_timeout_s` of wall-clock time, the plant '
             'applies `timeout_policy` (`zero`: zero torque, `hold`: the last command) for '
             'that control period, reports a `command_timeout` event (WARN) and goes on; after '
@@ -375,21 +389,28 @@ def markdown() -> str:
             'missing). So the first period is as deterministic as the rest and the recorder '
             'misses nothing.',
             '* The recorder writes each message at the sim time of its publication: the stamp '
-            'of the last `/clock` the plant published before it (DDS source timestamps; the '
-            'plant publishes `/clock` first each period and waits for the command). On SIGINT / '
+            'of the last `/clock` or `/joint_states` the plant published before it (DDS source '
+            'timestamps, written once both topics have delivered a later one; the plant '
+            'publishes a `/clock` before any event or on-change message of a period, and waits '
+            'for the command), so the command, the exchange state and the decimated topics of '
+            'period k are logged at t_k, as on the embedded runtime. The vision node is off the '
+            'lockstep, so its messages are logged at the state they answer: ideal `/head_pose` '
+            'at its stamp, a camera estimate or `frame_lost` at the release instant of its '
+            'image (`latency_s` later, on the period grid), `vision_mode` at its `t_ns`. On SIGINT / '
             'SIGTERM it takes what is still in flight (until 0.3 s without a message), then '
             'finishes the bag; the plant, interrupted, publishes `run_end interrupted` and the '
             'final `/energy` and waits until its readers acknowledged them.',
             '',
             '## Reproducing the walk summary from the bag', '',
             'Everything `biped_control.summary.summarize` uses is recorded at full rate or as '
-            'events: the state (`/joint_states` + `/support/joint_states` give q and q_dot of '
-            'the tree exactly: tree angle = sign * anatomical angle; forward kinematics gives '
-            'head/waist heights and the pelvis y), the power sum_i tau_i q_dot_i of period k '
+            'events: the state (`/joint_states` gives q and q_dot of the tree exactly: tree '
+            'angle = sign * anatomical angle, the floating root from its virtual joints and '
+            'frame_id; forward kinematics gives head/waist heights and the pelvis y, to the '
+            'bit of the plant\'s log), the power sum_i tau_i q_dot_i of period k '
             '(efforts of the /joint_states at t_k+1 times the velocities at t_k), gait mode '
             'codes (`/gait/mode` on change), support side, footsteps (step count, step '
             'lengths, exchange times), slip events, the fall time and reason (`/gait/events` '
-            '`fall`), the final time (last `/clock`) and the energy books at the end '
+            '`fall`), the final time (last `/clock` = last state) and the energy books at the end '
             '(last `/energy`).', '']
     return '\n'.join(out)
 

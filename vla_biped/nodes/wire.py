@@ -490,19 +490,25 @@ _MA_WIRE: Dict[int, tuple] = {}
 
 
 def _ma_layout(lay):
-    key = (tuple((d.label, d.size, d.stride) for d in lay.dim), lay.data_offset)
+    return _ma_layout_key((tuple((d.label, d.size, d.stride) for d in lay.dim), lay.data_offset))
+
+
+def _ma_layout_key(key):
+    """(CDR of a MultiArrayLayout, position after it) for ``key`` = (((label, size,
+    stride), ...), data_offset)."""
     hit = _MA_LAYOUT.get(key)
     if hit is None:
         if len(_MA_LAYOUT) > _CACHE_MAX:
             _MA_LAYOUT.clear()
-        parts = [_P_U32(len(lay.dim))]
+        dims, data_offset = key
+        parts = [_P_U32(len(dims))]
         p = 4
-        for d in lay.dim:
-            b, p = _string(d.label, p)
+        for label, size, stride in dims:
+            b, p = _string(label, p)
             pad = (-p) & 3
-            parts.append(b + _ZEROS[:pad] + struct.pack('<II', d.size, d.stride))
+            parts.append(b + _ZEROS[:pad] + struct.pack('<II', int(size), int(stride)))
             p += pad + 8
-        parts.append(_P_U32(lay.data_offset))
+        parts.append(_P_U32(data_offset))
         p += 4
         hit = _MA_LAYOUT[key] = (b''.join(parts), p)
     return hit
@@ -533,6 +539,173 @@ def ser_tf_message(m) -> bytes:
     return b''.join(out)
 
 
+# ------------------------------------------------------------ rclpy: CDR in and out
+#
+# On rclpy the per-period messages of the lockstep (the state, the command, the clock) are
+# published as CDR built here (``Publisher.publish`` takes bytes: ``publish_raw``) and taken
+# as CDR (raw subscriptions) decoded here: no rclpy message object is built, converted to C
+# and serialized, or deserialized into Python strings and arrays, on the critical path.  The
+# bytes are what rclpy's Fast-CDR writes, except that the alignment padding is zeros (rclpy
+# leaves it uninitialized); every CDR reader decodes the same message.
+
+
+def joint_state_cdr(ns: int, frame_id: str, names: Sequence[str], position, velocity,
+                    effort) -> bytes:
+    """CDR of a sensor_msgs/JointState (float64 arrays; ``names`` a tuple)."""
+    key = (frame_id, names, len(position), len(velocity), len(effort))
+    lay = _JS_LAYOUT.get(key)
+    if lay is None:
+        if len(_JS_LAYOUT) > _CACHE_MAX:
+            _JS_LAYOUT.clear()
+        lay = _JS_LAYOUT[key] = _js_layout(frame_id, tuple(names), *key[2:])
+    ns = int(ns)
+    return b''.join((_ENC, _P_TIME(ns // 1_000_000_000, ns % 1_000_000_000), lay[0],
+                     _f64_bytes(position), lay[1], _f64_bytes(velocity), lay[2],
+                     _f64_bytes(effort)))
+
+
+def float64_array_cdr(data, dims: Sequence[tuple]) -> bytes:
+    """CDR of a std_msgs/Float64MultiArray with ``dims`` (label, size, stride), data
+    offset 0."""
+    key = (tuple(map(tuple, dims)), 0)
+    pre, pos = _ma_layout_key(key)
+    a = np.ascontiguousarray(data, dtype='<f8')
+    head, _ = _seq_head(len(a), pos)
+    return b''.join((_ENC, pre, head, a.tobytes()))
+
+
+def clock_cdr(ns: int) -> bytes:
+    ns = int(ns)
+    return _ENC + _P_TIME(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+_U32 = struct.Struct('<I').unpack_from
+_I32U32 = struct.Struct('<iI').unpack_from
+
+
+def _al(p: int, n: int) -> int:
+    """``p`` (a byte offset in the message, after the 4-byte encapsulation header) aligned
+    to ``n`` as CDR counts it: from the end of that header."""
+    return 4 + ((p - 4 + n - 1) & ~(n - 1))
+
+
+class _Stamp:
+    __slots__ = ('sec', 'nanosec')
+
+    def __init__(self, sec, nanosec):
+        self.sec, self.nanosec = sec, nanosec
+
+
+class _Header:
+    __slots__ = ('stamp', 'frame_id')
+
+    def __init__(self, stamp, frame_id):
+        self.stamp, self.frame_id = stamp, frame_id
+
+
+class JointStateView:
+    """A JointState decoded from CDR (:func:`decode_joint_state`), with the fields of the
+    message the nodes read: ``header.stamp.sec/.nanosec``, ``header.frame_id``, ``name``,
+    ``position``, ``velocity``, ``effort`` (read-only float64 arrays over the bytes)."""
+
+    __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
+
+    def __init__(self, header, name, position, velocity, effort):
+        self.header, self.name = header, name
+        self.position, self.velocity, self.effort = position, velocity, effort
+
+
+class CdrDecodeError(ValueError):
+    """A CDR message that is not what its type says."""
+
+
+def _js_walk(data):
+    """(frame_id, names, [(count offset, data offset, count)] x 3) of a CDR JointState."""
+    try:
+        flen, = _U32(data, 12)
+        frame = bytes(data[16:16 + flen - 1]).decode('utf-8') if flen else ''
+        p = _al(16 + flen, 4)
+        n, = _U32(data, p)
+        p += 4
+        names = []
+        for _ in range(n):
+            p = _al(p, 4)
+            ln, = _U32(data, p)
+            names.append(bytes(data[p + 4:p + 3 + ln]).decode('utf-8'))
+            p += 4 + ln
+        arrays = []
+        for _ in range(3):
+            p = _al(p, 4)
+            c, = _U32(data, p)
+            cp = p
+            p += 4
+            if c:
+                p = _al(p, 8)
+            arrays.append((cp, p, c))
+            p += 8 * c
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrDecodeError(f'not a JointState: {exc}') from None
+    if p > len(data):
+        raise CdrDecodeError('a JointState shorter than its arrays')
+    return frame, tuple(names), arrays
+
+
+class JointStateDecoder:
+    """Decodes CDR JointStates; the layout (frame id, names, array counts) of the last one is
+    kept, so a stream of the same layout costs a compare and three buffer views."""
+
+    def __init__(self):
+        self._key = None
+
+    def __call__(self, data: bytes) -> JointStateView:
+        k = self._key
+        if k is None or len(data) != k[0] or data[12:k[1]] != k[2] \
+                or data[k[3]:k[3] + 4] != k[4] or data[k[5]:k[5] + 4] != k[6]:
+            frame, names, arrays = _js_walk(data)
+            (c0, _d0, _n0), (c1, _d1, _n1), (c2, _d2, _n2) = arrays
+            # the bytes up to the position data (frame, names, count), and the other counts
+            k = self._key = (len(data), arrays[0][1], bytes(data[12:arrays[0][1]]), c1,
+                             bytes(data[c1:c1 + 4]), c2, bytes(data[c2:c2 + 4]), frame, names,
+                             arrays)
+        sec, nsec = _I32U32(data, 4)
+        (_, d0, n0), (_, d1, n1), (_, d2, n2) = k[9]
+        f = np.frombuffer
+        return JointStateView(_Header(_Stamp(sec, nsec), k[7]), k[8],
+                              f(data, '<f8', n0, d0), f(data, '<f8', n1, d1),
+                              f(data, '<f8', n2, d2))
+
+
+class Float64ArrayDecoder:
+    """The ``data`` of CDR Float64MultiArrays (layout skipped; the last layout kept)."""
+
+    def __init__(self):
+        self._key = None
+
+    def __call__(self, data: bytes) -> np.ndarray:
+        k = self._key
+        if k is None or len(data) != k[0] or data[4:k[1]] != k[2]:
+            try:
+                p = 4
+                nd, = _U32(data, p)
+                p += 4
+                for _ in range(nd):
+                    p = _al(p, 4)
+                    ln, = _U32(data, p)
+                    p = _al(p + 4 + ln, 4) + 8
+                p = _al(p, 4) + 4          # data_offset
+                p = _al(p, 4)
+                n, = _U32(data, p)
+                p += 4
+                if n:
+                    p = _al(p, 8)
+            except struct.error as exc:
+                raise CdrDecodeError(f'not a Float64MultiArray: {exc}') from None
+            if p + 8 * n > len(data):
+                raise CdrDecodeError('a Float64MultiArray shorter than its data')
+            k = self._key = (len(data), p, bytes(data[4:p]), n)
+        return np.frombuffer(data, '<f8', k[3], k[1])
+
+
 #: type name -> fast CDR serializer (byte-identical to the typestore's serialize_cdr).
 SERIALIZERS: Dict[str, Callable] = {
     'sensor_msgs/msg/JointState': ser_joint_state,
@@ -555,4 +728,5 @@ def serialize(msg, type_name: str) -> bytes:
     return M.typestore().serialize_cdr(msg, type_name)
 
 
-__all__ = ['Wire', 'SERIALIZERS', 'serialize']
+__all__ = ['Wire', 'SERIALIZERS', 'serialize', 'joint_state_cdr', 'float64_array_cdr', 'clock_cdr',
+           'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrDecodeError']

@@ -319,7 +319,8 @@ def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
     """The conventional thin ``main()`` of one rclpy node process; returns an exit status
     (the node's ``exit_status`` where it has one, the plant's end of run).
 
-    ``rclpy.init(args=args)``, ``node = node_cls(**node_kwargs)``, spin until Ctrl-C or
+    ``rclpy.init(args=args)``, ``node = node_cls(**node_kwargs)``, spin (the node's own
+    ``spin_once(executor, timeout_sec)`` where it has one) until Ctrl-C or
     SIGTERM (handled here: rclpy's own handler would shut the context down at once, before a
     recorder could take what is still in flight; a second one interrupts at once), an
     external shutdown (``ExternalShutdownException``) or the node's own
@@ -353,9 +354,15 @@ def run_node(node_cls, args: Optional[List[str]] = None, **node_kwargs) -> int:
         node = node_cls(runtime=RCLPY, **node_kwargs)
         executor = make_executor(events=getattr(node, 'events_executor', True))
         executor.add_node(node.ros_node)
-        # a bounded wait, so that the Python signal handler runs within 0.1 s
+        # a bounded wait, so that the Python signal handler runs within 0.1 s; a node with
+        # its own ``spin_once(executor, timeout_sec)`` (the recorder: it takes what is
+        # waiting in batches) is spun by that
+        spin = getattr(node, 'spin_once', None)
         while rclpy.ok() and not stop and not getattr(node, 'done', False):
-            executor.spin_once(timeout_sec=0.1)
+            if spin is not None:
+                spin(executor, 0.1)
+            else:
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BipedSimError as exc:
