@@ -39,7 +39,7 @@ def test_topic_table_is_consistent(model):
         assert is_known(t.type), t.type
         assert t.publishers and all(p in T.NODES for p in t.publishers), t.name
         assert all(s in T.NODES or s == '*' for s in t.subscribers), t.name
-        assert t.rate in ('step', 'control', 'change', 'event', 'once', 'decimated')
+        assert t.rate in ('step', 'control', 'change', 'event', 'once', 'decimated', 'vision')
         assert (t.rate == 'decimated') == bool(t.rate_param) == (t.rate_default > 0)
         assert t.description
     for n in T.NODES:

@@ -41,6 +41,7 @@ Ctrl-C / SIGTERM under ``run_node``, after :meth:`drain` has taken what is still
 from __future__ import annotations
 
 import bisect
+import heapq
 import struct
 import time
 import xml.etree.ElementTree as ET
@@ -64,6 +65,8 @@ RECORD_QOS = QosProfile(depth=1, history='keep_all')
 DERIVED = ('/tf', '/tf_static', '/robot_description')
 #: the vision node's topics: off the lockstep, timed by the state they answer (module doc)
 VISION_TOPICS = ('/head_pose', '/head_pose/status')
+#: what comes every period (or every few): taken at every pass of RecorderNode.take_waiting
+HOT_TOPICS = ('/clock', '/joint_states', '/effort_controller/commands')
 
 
 class RecorderNode(NodeBase):
@@ -128,6 +131,9 @@ class RecorderNode(NodeBase):
 
             model = model_for(self._config)
             self.derive = TfDerivation(model, tf_decimation=tf_dec, publish_frequency=rsp_hz)
+            # its compiled kernels loaded now, before the subscriptions exist (a first call
+            # in the run would hold the recorder up for seconds: a backlog to catch up)
+            self.derive.warm_up()
             self.get_logger().warning(
                 'tf2_msgs is not installed: /tf, /tf_static and /robot_description are '
                 'derived from the recorded state (as the plant and robot_state_publisher '
@@ -135,7 +141,9 @@ class RecorderNode(NodeBase):
         self._mark_w: List[int] = []       # source timestamps of the time marks (sorted)
         self._mark_t: List[int] = []       # their stamps
         self._mark_last = {n: -1 for n in T.TIME_MARK_TOPICS}   # newest mark per topic
-        self._pending: List[tuple] = []    # (source timestamp, topic, cdr) not yet timed
+        self._safe_w = -1                  # marks published before this have all arrived
+        self._pending: List[tuple] = []    # heap of (source timestamp, n, topic, cdr) not yet timed
+        self._n_in = 0
         self._vision_pending: List[tuple] = []   # (topic, cdr) until the vision mode is known
         self._vision_release = None        # image time -> log time, once the mode is known
         self._dt_ns = None
@@ -149,6 +157,11 @@ class RecorderNode(NodeBase):
             cb = self._raw_callback(n)
             sub = self.create_subscription(type_name, n, cb, RECORD_QOS, raw=True)
             self._raw_subs.append((sub._sub, cb))
+        # taken at every pass: the topics of every period (the others every 8th pass)
+        self._hot_subs = [(s_, c_) for (s_, c_), n in zip(self._raw_subs, [
+            n for n in self.topics if not (self.derive is not None and n in DERIVED)])
+            if n in HOT_TOPICS]
+        self._passes = 0
         if self.derive is not None:
             for topic, t, data in self.derive.static():
                 if topic in self.topics:
@@ -183,7 +196,10 @@ class RecorderNode(NodeBase):
                         self.bag.write(dtopic, ddata, dt)
                 last = self._mark_last
                 last[topic] = w
-                self._resolve(min(last.values()))
+                safe = min(last.values())
+                if safe > self._safe_w:       # every mark before it has arrived
+                    self._safe_w = safe
+                    self._resolve(safe)
             return cb
 
         if topic in VISION_TOPICS:
@@ -195,7 +211,8 @@ class RecorderNode(NodeBase):
 
         def cb(data, info):
             self._last_rx = time.monotonic()
-            self._pending.append((info['source_timestamp'], topic, data))
+            self._n_in += 1
+            heapq.heappush(self._pending, (info['source_timestamp'], self._n_in, topic, data))
             if topic == '/gait/events' and b'run_end' in data:
                 self._run_end = data
         return cb
@@ -256,23 +273,22 @@ class RecorderNode(NodeBase):
         return self._mark_t[i - 1] if i else 0
 
     def _resolve(self, w_mark: Optional[int]):
-        """Write the pending messages published before ``w_mark`` (None: all)."""
-        if not self._pending:
-            return
-        keep = []
-        for item in self._pending:
-            if w_mark is None or item[0] < w_mark:
-                self.bag.write(item[1], item[2], self._time_of(item[0]))
-            else:
-                keep.append(item)
-        self._pending = keep
+        """Write the pending messages published before ``w_mark`` (None: all), oldest
+        first (``_pending`` is a heap on the source timestamp)."""
+        pend = self._pending
+        write, time_of = self.bag.write, self._time_of
+        while pend and (w_mark is None or pend[0][0] < w_mark):
+            w, _n, topic, data = heapq.heappop(pend)
+            write(topic, data, time_of(w))
 
     def take_waiting(self, limit: int = 256) -> int:
-        """rclpy: take what is waiting on every subscription, up to ``limit`` messages a
-        topic, straight from the subscriptions (as the executor's own take does, without its
+        """rclpy: take what is waiting on the :data:`HOT_TOPICS` subscriptions (every 8th
+        pass: on every subscription), up to ``limit`` messages a topic, straight from them (as the executor's own take does, without its
         wait set and task per message); returns the messages taken."""
         n = 0
-        for sub, cb in self._raw_subs:
+        self._passes += 1
+        subs = self._raw_subs if self._passes % 8 == 0 else self._hot_subs
+        for sub, cb in subs:
             handle = sub.handle
             with handle:
                 for _ in range(limit):
@@ -287,7 +303,7 @@ class RecorderNode(NodeBase):
     #: the lockstep: a message may wait this long, and the messages then come in batches),
     #: and how often the executor runs the node's other work (services, graph events) [s]
     POLL_S = 0.002
-    EXECUTOR_S = 0.1
+    EXECUTOR_S = 0.5
 
     def spin_once(self, executor, timeout_sec: float):
         """run_node's spin: take what is waiting on every subscription in one pass (see
@@ -394,6 +410,19 @@ class TfDerivation:
         self._Wp = np.zeros((n, 3))
         self._plant_done = set()
         self._last = None                       # (stamp, js) of the newest state
+
+    def warm_up(self):
+        """Derive from a scratch state once (the compiled kernels load), then forget it."""
+        from .wire import joint_state_cdr
+
+        root = self.model.tree().root
+        n = len(T.STATE_JOINT_NAMES)
+        z = np.zeros(n)
+        data = joint_state_cdr(0, T.frame_of(root.side, root.pivot), T.STATE_JOINT_NAMES, z, z, z)
+        self._plant_tf(0, data)
+        self._rsp_tf(0, data)
+        self._plant_done.clear()
+        self._next_rsp = 0
 
     def static(self):
         """(topic, log time, cdr) of /robot_description and /tf_static (at t = 0)."""
