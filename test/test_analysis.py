@@ -83,6 +83,32 @@ def test_log_rebuilt_from_the_bag_bit_for_bit(walk, rep):
     assert np.array_equal(rep.qlog[:, L_Q:L_LEN], log[::QLOG_EVERY, L_Q:L_LEN])
     assert rep.read.truncated is False and rep.read.dropped_states == 0
     assert rep.model_check['urdf_matches'] and rep.model_check['pelvis_tf_max_error_m'] == 0.0
+    # the ground truth is decimated (every 50 periods): the other rows' head heights are the
+    # kinematics of the recorded state, the plant's to the bit (compared above)
+    assert rep.read.head_from_kinematics == log.shape[0] - (log.shape[0] - 1) // 50 - 1
+
+
+def test_the_previous_layout_reads_too(model, tmp_path):
+    """A bag of the layout before the state was one message (/joint_states with the 16
+    joints, the floating root on /support/joint_states, /clock and the ground truth every
+    period) gives the same log, but for the head heights, which it takes from its ground
+    truth (made up here: the synthetic bag's legacy writer)."""
+    from biped_sim.log import L_HEADY, L_HEADZ
+
+    a, b = tmp_path / 'state', tmp_path / 'legacy'
+    synthesize_bag(a, duration_s=0.3, step_time_s=0.05, model=model)
+    synthesize_bag(b, duration_s=0.3, step_time_s=0.05, model=model, layout='legacy')
+    ra, rb = replay(a, model), replay(b, model)
+    assert '/support/joint_states' in rb.read.topics and '/support/joint_states' not in ra.read.topics
+    assert ra.read.head_from_kinematics > 0 and rb.read.head_from_kinematics == 0
+    other = [j for j in range(LOG_COLS) if j not in (L_HEADZ, L_HEADY)]
+    assert len(ra.log) == len(rb.log) == 1500
+    assert np.array_equal(ra.log[:, other], rb.log[:, other])
+    assert np.all(rb.log[:, L_HEADZ] == 1.6)
+    assert [x.t_ns for x in ra.exchanges] == [x.t_ns for x in rb.exchanges]
+    for x, y in zip(ra.exchanges, rb.exchanges):
+        assert np.array_equal(x.q, y.q) and np.array_equal(x.qd, y.qd)
+    assert ra.read.complete and rb.read.complete
 
 
 def test_analyze_reproduces_the_walk_summary(walk, tmp_path, capsys):

@@ -119,6 +119,7 @@ class ReadInfo:
     out_of_order: int = 0             #: full-rate messages too late to be placed (REORDER_WINDOW_NS): not used
     duplicates: int = 0               #: messages recorded twice (the copies are not used)
     log_time_disorder: int = 0        #: messages logged before an earlier one of their topic (used)
+    head_from_kinematics: int = 0     #: log rows whose head point is the kinematics' (no ground truth then)
     missing_files: List[str] = field(default_factory=list)
     wall_s: float = 0.0
 
@@ -614,7 +615,7 @@ class BagReader:
                 P = mp.head_point(r, Q[miss], spos[gm][:, 0:3], self._psi_point(S, m))
                 rows[gm, L_HEADZ] = P[:, 2]
                 rows[gm, L_HEADY] = P[:, 1]
-                self.head_from_kinematics += len(gm)
+                self.read.head_from_kinematics += len(gm)
             keep = g[(ev[g] % QLOG_EVERY) == 0]
             if len(keep):
                 qrows.append((keep, Q[(ev[g] % QLOG_EVERY) == 0]))
