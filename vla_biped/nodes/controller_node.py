@@ -149,7 +149,7 @@ class ControllerNode(NodeBase):
             # command writer matched before the plant can see this node subscribed
             self._warm_up()
             self._gate_t0 = time.monotonic()
-            self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
+            self._gate = _steady_timer(self.ros_node, 0.05, self._on_gate)
         else:
             self._subscribe()
 

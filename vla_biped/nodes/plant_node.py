@@ -56,6 +56,8 @@ from .handshake import pending, wait_for_parameter
 from .wire import CdrDecodeError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
 
 POLICIES = ('zero', 'hold')
+#: rclpy: how often the start handshake asks the graph whether every subscriber is matched [s]
+HANDSHAKE_PERIOD_S = 0.05
 #: exit status of the plant process (and so of ``biped launch``) per end of the run
 EXIT_STATUS = {'duration': 0, 'fall': 0, 'interrupted': 130, 'controller_lost': 3}
 WORLD = 'world'
@@ -193,7 +195,7 @@ class PlantNode(NodeBase):
         self._frames_t = -1
         self._nj = len(T.JOINT_NAMES)
         self._ns = len(T.STATE_JOINT_NAMES)
-        # rclpy copies the arrays into the message: one set of buffers serves every period
+        # rclpy: the arrays are copied into the CDR: one set of buffers serves every period
         self._state_buf = (None if self.runtime != RCLPY else
                            (np.empty(self._ns), np.zeros(self._ns), np.zeros(self._ns)))
         ctx = self.context
@@ -546,6 +548,7 @@ class PlantNode(NodeBase):
 
         self._warm_up()
         self._start_wall = self._last_report = time.monotonic()
+        self._last_check = 0.0
         self._writers = {name: p._pub for name, p in self._pub.items()}
         period = min(0.01, self.command_timeout_s / 4.0)
         self._timer = self.ros_node.create_timer(period, self._on_wall_timer,
@@ -573,6 +576,11 @@ class PlantNode(NodeBase):
             return
         now = time.monotonic()
         if not self.started:
+            # the graph queries cost milliseconds of CPU each (every topic's endpoints): 20 Hz
+            # is enough for the handshake, and leaves the cores to the nodes still starting
+            if now - self._last_check < HANDSHAKE_PERIOD_S:
+                return
+            self._last_check = now
             waiting = pending(self.ros_node, self._writers, self.wait_for)
             if 'controller' in self.wait_for and not self._pub_count_ok():
                 waiting.append(f'{T.COMMAND_TOPIC}: no matched controller publisher')

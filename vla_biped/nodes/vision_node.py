@@ -89,7 +89,7 @@ class VisionNode(NodeBase):
             # start handshake (vla_biped.nodes.handshake): subscribe to the plant only once
             # this node's writers are matched
             self._gate_t0 = time.monotonic()
-            self._gate = _steady_timer(self.ros_node, 0.01, self._on_gate)
+            self._gate = _steady_timer(self.ros_node, 0.05, self._on_gate)
         else:
             self._subscribe()
         self.published = 0
