@@ -118,6 +118,33 @@ def test_graph_equals_in_process_loop_paper_case(model, tmp_path):
     assert np.array_equal(res.log, log_ref) and np.array_equal(res.torques, tau_ref)
 
 
+def test_head_from_the_vision_node_gives_the_same_torques(model, tmp_path):
+    """``head_source: vision`` (the controller waits for the vision node's /head_pose of every
+    state: the ground truth then every period) and the default ``state`` (the head point of the
+    state, vision off the critical path) give the same torques, bit for bit."""
+    params = control_params(model.config, case=5)
+    dur = 40_000_000
+    runs = {}
+    for name, args in (('state', []), ('vision', ['-p', 'controller:head_source:=vision',
+                                                  '-p', 'plant:ground_truth_decimation:=1'])):
+        summary, res = run_graph(model, params, dur, tmp_path / name, case=5, keep_torques=True,
+                                 ros_args=['--ros-args', *args] if args else None,
+                                 handle_signals=False)
+        assert res.command_timeouts == 0
+        counts = res.message_counts
+        runs[name] = (res, counts)
+    (a, ca), (b, cb) = runs['state'], runs['vision']
+    assert np.array_equal(a.torques, b.torques) and np.array_equal(a.log, b.log)
+    n = a.log.shape[0]
+    assert cb['/head_pose'] == cb['/head_pose/ground_truth'] == n + 1
+    assert ca['/head_pose'] == ca['/head_pose/ground_truth'] == n // 50 + 1 + (n % 50 != 0)
+    # and the controller did wait for the measurement: with the ground truth decimated it
+    # has none for the periods between two samples (the plant reports the missing commands)
+    _, res = run_graph(model, params, dur, tmp_path / 'starved', case=5, handle_signals=False,
+                       ros_args=['--ros-args', '-p', 'controller:head_source:=vision'])
+    assert res.command_timeouts > 0 and res.end_reason == 'controller_lost'
+
+
 # ------------------------------------------------------------------------ the bag
 
 
