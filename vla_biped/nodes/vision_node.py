@@ -101,11 +101,26 @@ class VisionNode(NodeBase):
             self._zero_cov = np.zeros(36)
 
     def _subscribe(self):
-        if self.vision is not None:
+        if self.vision is not None and self._state_sub is None:
             js = T.topic('/joint_states')
-            self.create_subscription(js.type, js.name, self._on_state, js.qos)
+            self._state_sub = self.create_subscription(js.type, js.name, self._on_state, js.qos)
+            if self.runtime == RCLPY:
+                # the plant's handshake waits for this node's ground-truth subscription (the
+                # table's), so that one comes once the state is matched: nothing is missed
+                self._gate_t0 = time.monotonic()
+                self._gate = _steady_timer(self.ros_node, 0.05, self._on_state_gate)
+                return
         gt = T.topic('/head_pose/ground_truth')
         self.create_subscription(gt.type, gt.name, self._on_truth, gt.qos)
+
+    _state_sub = None
+
+    def _on_state_gate(self):
+        if self._state_sub.get_publisher_count() > 0 or \
+                time.monotonic() - self._gate_t0 > self._gate_timeout:
+            self._gate.cancel()
+            self.ros_node.destroy_timer(self._gate)
+            self._subscribe()
 
     def _on_gate(self):
         writers = {'/head_pose': self._pub._pub, '/head_pose/status': self._status._pub}
