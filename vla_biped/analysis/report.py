@@ -13,7 +13,7 @@ steps, step_length_m            /gait/footstep (messages - 1; mean of the succes
 duration_s, case, kpz, d        the bag's custom data (``vla_biped.*``), None if not recorded
 fell, fall_time_s, fall_reason  the ``fall`` status of /gait/events (values t_ns, message)
 interrupted                     ``run_end`` with message ``interrupted``
-simulated_time_s                the last /clock
+simulated_time_s                the last /clock or state (the same: the plant puts a /clock at the end)
 velocity_mps, forward_progress  pelvis COM y (forward kinematics of the recorded state) of the
                                 first and the last period
 energies, losses, residual      the last /energy (the books at the end of the run)

@@ -151,16 +151,18 @@ class RecorderNode(NodeBase):
         self._run_end = None
         #: (rclpy subscription, callback) of every raw subscription, for :meth:`take_waiting`
         self._raw_subs: List[tuple] = []
-        for n, (type_name, _) in self.topics.items():
-            if self.derive is not None and n in DERIVED:
-                continue
+        # the time marks are taken even where ``topics`` leaves them out (not written then)
+        subscribed = {n: ty for n, (ty, _) in self.topics.items()
+                      if not (self.derive is not None and n in DERIVED)}
+        for n in T.TIME_MARK_TOPICS:
+            subscribed.setdefault(n, T.topic(n).type)
+        self._hot_subs = []
+        for n, type_name in subscribed.items():
             cb = self._raw_callback(n)
             sub = self.create_subscription(type_name, n, cb, RECORD_QOS, raw=True)
             self._raw_subs.append((sub._sub, cb))
-        # taken at every pass: the topics of every period (the others every 8th pass)
-        self._hot_subs = [(s_, c_) for (s_, c_), n in zip(self._raw_subs, [
-            n for n in self.topics if not (self.derive is not None and n in DERIVED)])
-            if n in HOT_TOPICS]
+            if n in HOT_TOPICS:     # taken at every pass (the others every 8th)
+                self._hot_subs.append((sub._sub, cb))
         self._passes = 0
         if self.derive is not None:
             for topic, t, data in self.derive.static():
@@ -176,6 +178,7 @@ class RecorderNode(NodeBase):
         derive = self.derive
         if topic in T.TIME_MARK_TOPICS:
             on_state = derive is not None and topic == '/joint_states'
+            record = topic in self.topics
 
             def cb(data, info):
                 self._last_rx = time.monotonic()
@@ -190,10 +193,12 @@ class RecorderNode(NodeBase):
                     i = bisect.bisect_right(mw, w)
                     mw.insert(i, w)
                     self._mark_t.insert(i, t)
-                self.bag.write(topic, data, t)
+                if record:
+                    self.bag.write(topic, data, t)
                 if on_state:
                     for dtopic, dt, ddata in derive.on_state(data):
-                        self.bag.write(dtopic, ddata, dt)
+                        if dtopic in self.topics:
+                            self.bag.write(dtopic, ddata, dt)
                 last = self._mark_last
                 last[topic] = w
                 safe = min(last.values())
@@ -351,7 +356,8 @@ class RecorderNode(NodeBase):
             self._resolve_vision(final=True)
             if self.derive is not None:
                 for topic, t, data in self.derive.final(self._run_end):
-                    self.bag.write(topic, data, t)
+                    if topic in self.topics:
+                        self.bag.write(topic, data, t)
         self.bag.close()
 
     def destroy_node(self):
