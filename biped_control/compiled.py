@@ -91,11 +91,10 @@ def reference_k(q, W_p_root, t, t2, W_start, p, iv, ref_off, WR, Wp, out):
 def combined_torque_k(kt, q, W_p_root, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                       head_off, ref_off, ws, WR, Wp, row, tau):
     """tau (n,) of Eq. 24 into ``tau``; the true head pose from the state (ideal vision)."""
-    _joint_transforms(kt, q, ws.R, ws.ph)
-    world_frames(kt, ws, WR, Wp)
     head = np.empty(3)
-    combined_torque_frames_k(kt, q, W_p_root, t, t2, W_start, support_right, free_floating, p, iv, head_body,
-                             head_off, ref_off, WR, Wp, row, tau, head)
+    kinematic_head_k(kt, q, W_p_root, head_body, head_off, ws, WR, Wp, head)
+    torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
+                     head_off, ref_off, WR, Wp, row, tau)
 
 
 @nb.njit(**_JIT)
@@ -105,9 +104,7 @@ def combined_torque_frames_k(kt, q, W_p_root, t, t2, W_start, support_right, fre
     WR, Wp, as the plant's step leaves them (``biped_sim.contact.frames_at``): the
     closed loop computes the kinematics of a state once for the plant and the controller.
     ``head`` (3,): scratch, left holding the true head point [m, world]."""
-    point_world(WR, Wp, head_body, head_off, head)
-    for r in range(3):
-        head[r] += W_p_root[r]
+    head_point_k(WR, Wp, head_body, head_off, W_p_root, head)
     torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                      head_off, ref_off, WR, Wp, row, tau)
 
@@ -118,6 +115,13 @@ def kinematic_head_k(kt, q, W_p_root, head_body, head_off, ws, WR, Wp, out):
     frames of ``q`` (root at the origin) in WR, Wp."""
     _joint_transforms(kt, q, ws.R, ws.ph)
     world_frames(kt, ws, WR, Wp)
+    head_point_k(WR, Wp, head_body, head_off, W_p_root, out)
+
+
+@nb.njit(**_JIT)
+def head_point_k(WR, Wp, head_body, head_off, W_p_root, out):
+    """World head point (3,) [m] into ``out`` from the world frames WR, Wp of the state
+    (root at the origin) and the root's world position ``W_p_root``."""
     point_world(WR, Wp, head_body, head_off, out)
     for r in range(3):
         out[r] += W_p_root[r]

@@ -56,7 +56,10 @@ class VisionInputs(NamedTuple):
 
 
 class ControlFrames(NamedTuple):
-    """The controller's scratch (ControllerCore): world frames of its coordinates, one row."""
+    """The controller's scratch (ControllerCore): its kinematics workspace and the world
+    frames of its coordinates (camera vision), one row.  Its own, so that the plant's frames
+    (``biped_sim.contact.frames_at``) are only ever written by the plant."""
+    ws: tuple                   # the controller's kernel workspace (joint transforms)
     WR: np.ndarray              # (n, 3, 3) body rotations in the world frame
     Wp: np.ndarray              # (n, 3) [m] body origins relative to the root
     row: np.ndarray             # (n,) scratch row
@@ -110,11 +113,9 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
             for j in range(n):
                 qc[j] = q[j]
             qc[0] = 0.0
-            # the controller's frames are of its own coordinates (its own WR, Wp; ws.R, ws.ph
-            # are overwritten, so the plant's frames are stale)
+            # the controller's frames are of its own coordinates, in its own workspace
             combined_torque_est_k(kt, qc, vW, vmode, vc, t, ctl[0], W_start, support_right, free_floating, p,
-                                  iv, head_body, head_off, ref_off, ws, WR, Wp, row, tau, head_kin)
-            cw.fvalid[0] = 0
+                                  iv, head_body, head_off, ref_off, fr.ws, WR, Wp, row, tau, head_kin)
             # the log is of the true state
             C.frames_at(kt, q, ws, cw)
         # log the state at the start of the period
@@ -285,7 +286,7 @@ class ClosedLoop:
                                    head_body=np.int64(self.head_body), head_off=self.head_off, ref_off=self.ref_off,
                                    support_right=pl.root.side == "right")
                 vi = VisionInputs(vmode=core.vmode, vW=core.vW, vc=core.vc, qc=core.qc)
-                fr = ControlFrames(WR=core.WR, Wp=core.Wp, row=core.row)
+                fr = ControlFrames(ws=core.ws, WR=core.WR, Wp=core.Wp, row=core.row)
                 out = ChunkOutputs(ev_all=self._ev_all, ev_all_n=self._ev_all_n, log=self.log, log_n=self._log_n,
                                    tau=core.tau)
                 code, k, used = run_chunk(pl.kt, pl.geo, hs, sc, ci, vi, fr, out, np.int64(pl.t_ns),
