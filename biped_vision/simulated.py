@@ -116,6 +116,12 @@ class VisionSettings:
         return d
 
 
+def release_ns(t_c: int, *, latency_ns: int, dt_ns: int) -> int:
+    """The first period (a multiple of ``dt_ns``) at or after ``t_c + latency_ns`` [ns]: when
+    the frame captured at ``t_c`` becomes available."""
+    return -(-(int(t_c) + int(latency_ns)) // dt_ns) * dt_ns
+
+
 class SimulatedVision:
     """The camera + estimator of a walk on the simulation clock (see the module doc)."""
 
@@ -140,8 +146,7 @@ class SimulatedVision:
 
     def release_ns(self, t_c: int) -> int:
         """The period at which the frame captured at ``t_c`` becomes available."""
-        t = t_c + self.est.latency_ns
-        return -(-t // self.dt_ns) * self.dt_ns
+        return release_ns(t_c, latency_ns=self.est.latency_ns, dt_ns=self.dt_ns)
 
     def next_call_ns(self, after_ns: int) -> int:
         """The first instant > ``after_ns`` at which :meth:`update` must be called."""

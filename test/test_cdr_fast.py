@@ -205,7 +205,7 @@ def test_rclpy_cdr_in_and_out_of_the_lockstep():
     from std_msgs.msg import Float64MultiArray
 
     from vla_biped.nodes import topics as T
-    from vla_biped.nodes.wire import (CdrDecodeError, Float64ArrayDecoder, JointStateDecoder,
+    from vla_biped.nodes.wire import (CdrError, Float64ArrayDecoder, JointStateDecoder,
                                       float64_array_cdr, joint_state_cdr)
 
     rng = np.random.default_rng(5)
@@ -233,7 +233,7 @@ def test_rclpy_cdr_in_and_out_of_the_lockstep():
             ref = deserialize_message(cdr, Float64MultiArray)
             assert [(d.label, d.size, d.stride) for d in ref.layout.dim] == [tuple(d) for d in dims]
             assert np.array_equal(fdec(cdr), x) and np.array_equal(fdec(serialize_message(ref)), x)
-    with pytest.raises(CdrDecodeError):
+    with pytest.raises(CdrError):
         JointStateDecoder()(joint_state_cdr(0, 'x', ('a',), [1.0], [1.0], [1.0])[:-8])
-    with pytest.raises(CdrDecodeError):
+    with pytest.raises(CdrError):
         Float64ArrayDecoder()(float64_array_cdr([1.0, 2.0], [('j', 2, 2)])[:-8])

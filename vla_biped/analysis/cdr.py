@@ -21,20 +21,9 @@ from typing import List, Tuple
 
 import numpy as np
 
+from vla_biped.ros.cdr import CdrError, align, check_encapsulation, frame_id, js_layout
+
 from .compiled import same_masked
-
-_U32 = struct.Struct('<I').unpack_from
-_LE_HEADERS = (b'\x00\x01', b'\x00\x03')        # CDR_LE, PL_CDR_LE
-
-
-class CdrError(ValueError):
-    """A message does not decode (message says why)."""
-
-
-def check_encapsulation(data) -> None:
-    if bytes(data[:2]) not in _LE_HEADERS:
-        raise CdrError(f'CDR encapsulation {bytes(data[:2]).hex()} is not little-endian CDR')
-
 
 def _gather(buf8: np.ndarray, starts: np.ndarray, off: int, nbytes: int) -> np.ndarray:
     """(n, nbytes) uint8 of ``buf8[starts + off : ... + nbytes]``."""
@@ -47,58 +36,6 @@ def stamps(buf8, D) -> np.ndarray:
     sec = raw[:, :4].copy().view('<i4')[:, 0].astype(np.int64)
     nsec = raw[:, 4:].copy().view('<u4')[:, 0].astype(np.int64)
     return sec * 1_000_000_000 + nsec
-
-
-def _al(p, a):
-    """Align absolute data offset p (the CDR body starts at 4) to a."""
-    return p + ((-(p - 4)) % a)
-
-
-def _need(data, end, what):
-    if end > len(data):
-        raise CdrError(f'{what} runs past the end of the message ({end} > {len(data)} bytes)')
-
-
-def js_layout(data) -> Tuple[List[str], List[Tuple[int, int, int]], List[Tuple[int, int]]]:
-    """The fields of one CDR JointState, walked: its names, ``[(count offset, data offset,
-    count)]`` of position / velocity / effort, and the byte regions that define the layout
-    (frame id length, names count, each name's length and bytes, the array counts), without
-    the padding between them.  Bytes after the effort array are allowed."""
-    check_encapsulation(data)
-    _need(data, 16, 'the header')
-    flen, = _U32(data, 12)
-    _need(data, 16 + flen, 'the frame id')
-    regions = [(12, 4)]
-    p = _al(16 + flen, 4)
-    _need(data, p + 4, 'the name count')
-    n, = _U32(data, p)
-    regions.append((p, 4))
-    p += 4
-    names = []
-    for _ in range(n):
-        p = _al(p, 4)
-        _need(data, p + 4, 'a name')
-        ln, = _U32(data, p)
-        _need(data, p + 4 + ln, 'a name')
-        if ln < 1 or data[p + 4 + ln - 1] != 0:
-            raise CdrError(f'a joint name at byte {p} is not a NUL-terminated string')
-        names.append(bytes(data[p + 4:p + 4 + ln - 1]).decode('utf-8'))
-        regions.append((p, 4 + ln))
-        p += 4 + ln
-    arrays = []
-    for what in ('position', 'velocity', 'effort'):
-        p = _al(p, 4)
-        _need(data, p + 4, f'the {what} count')
-        c, = _U32(data, p)
-        regions.append((p, 4))
-        cp = p
-        p += 4
-        if c:
-            p = _al(p, 8)
-        _need(data, p + 8 * c, f'the {what} array')
-        arrays.append((cp, p, c))
-        p += 8 * c
-    return names, arrays, regions
 
 
 def _f64_block(buf8, D, off, count):
@@ -183,8 +120,7 @@ def decode_joint_state(raw: bytes) -> Tuple[int, str, List[str], np.ndarray, np.
     b8 = np.frombuffer(raw, np.uint8)
     D = np.zeros(1, np.int64)
     st = int(stamps(b8, D)[0])
-    flen, = _U32(raw, 12)
-    frame = raw[16:16 + max(flen - 1, 0)].decode('utf-8', 'replace')
+    frame = frame_id(raw)
     vals = [np.frombuffer(raw, '<f8', c, off).copy() for _cp, off, c in arrays]
     return st, frame, names, vals[0], vals[1], vals[2]
 
@@ -199,7 +135,7 @@ def decode_pose_stamped(buf8: np.ndarray, D: np.ndarray, DL: np.ndarray = None) 
     flen = _gather(buf8, D, 12, 4).copy().view('<u4')[:, 0].astype(np.int64)
     for fl in np.unique(flen):
         g = np.nonzero(flen == fl)[0]
-        off = _al(16 + int(fl), 8)
+        off = align(16 + int(fl), 8)
         if DL is not None and np.any(DL[g] < off + 56):
             raise CdrError('a PoseStamped shorter than its fields')
         xyz[g] = _f64_block(buf8, D[g], off, 3)

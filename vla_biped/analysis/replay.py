@@ -316,7 +316,6 @@ class BagReader:
         self._t_prog = time.perf_counter()
         self._psi: Optional[str] = None
         self._sup_in_state = False   # the floating root came in /joint_states (one message)
-        self.head_from_kinematics = 0       #: log rows whose head point is the kinematics'
 
     # ------------------------------------------------------------------ records
     def _metadata(self, name: str, kv: Dict[str, str]):

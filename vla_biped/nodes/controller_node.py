@@ -60,7 +60,7 @@ from biped_sim.tree import Root
 
 from . import topics as T
 from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
-from .plant_node import control_steps, model_for
+from .plant_node import control_steps, model_for, state_coordinates
 from .wire import JointStateDecoder, Wire, float64_array_cdr
 
 SIGNS = ('t2', 't3', 't5', 't6', 't7', 'w8')
@@ -259,13 +259,6 @@ class ControllerNode(NodeBase):
                                            np.int64(hb), hoff, roff)
         return tr
 
-    def _state_q(self, tr: _Tree, anat, support) -> np.ndarray:
-        q = self._q
-        q[tr.perm] = tr.sgn * np.asarray(anat, dtype=np.float64)[:len(T.JOINT_NAMES)]
-        q[0] = support[3]
-        q[1] = support[4]
-        return q
-
     # ---------------------------------------------------------------- callbacks
     def _on_event(self, msg):
         if msg.name == 'run_end':
@@ -277,12 +270,8 @@ class ControllerNode(NodeBase):
     def _on_exchange_state(self, msg):
         side, pivot = T.parse_frame(msg.header.frame_id)
         tr = self._tree(side, pivot)
-        pos = np.asarray(msg.position, dtype=np.float64)
-        nj = len(T.JOINT_NAMES)
         q = np.zeros(tr.tree.n)
-        q[tr.perm] = tr.sgn * pos[:nj]
-        q[0], q[1] = pos[nj + 3], pos[nj + 4]
-        W = np.array(pos[nj:nj + 3])
+        W = state_coordinates(msg.position, tr.perm, tr.sgn, q)
         t_ref = self._t_state if self._t_state is not None else _stamp(msg)
         # the reference offset is the current tree's (the old support's)
         self.core.on_exchange(tr.kt, q, W, t_ns=t_ref, t_exchange_ns=_stamp(msg),
@@ -323,11 +312,8 @@ class ControllerNode(NodeBase):
         if tr is None:
             tr = self._by_frame[frame] = self._tree(*T.parse_frame(frame))
         side = tr.root.side
-        pos = js.position
-        nj = len(T.JOINT_NAMES)
-        spos = (pos[nj], pos[nj + 1], pos[nj + 2], pos[nj + 3], pos[nj + 4])
-        q = self._state_q(tr, pos, spos)
-        W = np.array(spos[:3], dtype=np.float64)
+        q = self._q
+        W = state_coordinates(js.position, tr.perm, tr.sgn, q)
         core = self.core
         if self.head_source == 'estimate':
             self._estimate_state(tr, frame, q, W)

@@ -53,7 +53,7 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
-from .wire import CdrDecodeError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
+from .wire import CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
 
 POLICIES = ('zero', 'hold')
 #: rclpy: how often the start handshake asks the graph whether every subscriber is matched [s]
@@ -91,6 +91,48 @@ class TreeInfo:
         pel = tree.body_names.index(BASE)
         return cls(tree.root, perm, np.asarray(tree.sign, dtype=float)[perm], pel,
                    np.array(tree.com[pel], dtype=float), int(hb), np.array(hoff, dtype=float))
+
+
+def state_coordinates(position, perm: np.ndarray, sgn: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The tree coordinates of a ``/joint_states`` position (``topics.STATE_JOINT_NAMES``
+    order) into ``q`` (n,), and the root's world position W_p_root (3,) [m], returned: the
+    inverse of what the plant publishes (tree angle = sign * anatomical angle; y1, q1 and the
+    root from the virtual joints), exact in float64.  ``perm``, ``sgn``: the tree's index map
+    (:class:`TreeInfo`)."""
+    pos = np.asarray(position, dtype=np.float64)
+    nj = len(T.JOINT_NAMES)
+    q[perm] = sgn * pos[:nj]
+    q[0], q[1] = pos[nj + 3], pos[nj + 4]
+    return np.array(pos[nj:nj + 3])
+
+
+class StateFrames:
+    """World frames of ``/joint_states`` messages by the plant's compiled kinematics, bit for
+    bit the plant's for the same state (the recorder's derived /tf, the camera's head pose):
+    per support pivot frame the packed tree and its :class:`TreeInfo`, built once."""
+
+    def __init__(self, model: Model, psi_point: str = 'head_top'):
+        self.model, self.psi_point = model, psi_point
+        self._trees: Dict[str, tuple] = {}
+        n = model.tree().n
+        self._ws = K.workspace(n)
+        self._q = np.zeros(n)
+        self.WR = np.zeros((n, 3, 3))
+        self.Wp = np.zeros((n, 3))
+
+    def of(self, frame_id: str, position) -> tuple:
+        """(TreeInfo, W_p_root (3,) [m]) of the state with support pivot frame ``frame_id``
+        and ``/joint_states`` position ``position``; its world frames (root at the origin)
+        are left in :attr:`WR`, :attr:`Wp`."""
+        hit = self._trees.get(frame_id)
+        if hit is None:
+            tree = self.model.tree(Root(*T.parse_frame(frame_id)))
+            hit = self._trees[frame_id] = (K.pack(tree), TreeInfo.of(tree, self.psi_point))
+        kt, info = hit
+        W = state_coordinates(position, info.perm, info.sgn, self._q)
+        K._joint_transforms(kt, self._q, self._ws.R, self._ws.ph)
+        C.world_frames(kt, self._ws, self.WR, self.Wp)
+        return info, W
 
 
 def _positive_int(node, name, default):
@@ -485,7 +527,7 @@ class PlantNode(NodeBase):
             return
         try:
             data = self._decode_cmd(cdr)
-        except CdrDecodeError as exc:
+        except CdrError as exc:
             self.bad_commands += 1
             self._event(1, 'bad_command', f'undecodable: {exc}', self.plant.t_ns,
                         self.plant.root.side)

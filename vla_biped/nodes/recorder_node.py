@@ -245,8 +245,10 @@ class RecorderNode(NodeBase):
                     if self._dt_ns is None:
                         from .plant_node import model_for
                         self._dt_ns = int(model_for(self._config).config.sampling_time_ns)
+                    from biped_vision.simulated import release_ns
+
                     lat, dt = int(round(float(vals.get('latency_s', 0.0)) * 1e9)), self._dt_ns
-                    self._vision_release = lambda s, lat=lat, dt=dt: -(-(s + lat) // dt) * dt
+                    self._vision_release = lambda s, lat=lat, dt=dt: release_ns(s, latency_ns=lat, dt_ns=dt)
                 else:
                     self._vision_release = lambda s: s
                 break
@@ -395,8 +397,9 @@ class TfDerivation:
     URDF joint on the grid of ``publish_frequency``; the fixed joints on /tf_static."""
 
     def __init__(self, model, *, tf_decimation: int, publish_frequency: float):
-        from biped_sim import kernel as K
         from biped_sim.urdf import urdf_string
+
+        from .plant_node import StateFrames
 
         self.model = model
         self.dt_ns = int(model.config.sampling_time_ns)
@@ -409,11 +412,7 @@ class TfDerivation:
         self._ser_str = SERIALIZERS['std_msgs/msg/String']
         self._next_rsp = 0
         self._index = None
-        self._trees = {}
-        n = model.tree().n
-        self._ws = K.workspace(n)
-        self._WR = np.zeros((n, 3, 3))
-        self._Wp = np.zeros((n, 3))
+        self._frames = StateFrames(model)
         self._plant_done = set()
         self._last = None                       # (stamp, js) of the newest state
 
@@ -473,32 +472,14 @@ class TfDerivation:
         return deserialize_message(data, M.message_class('sensor_msgs/msg/JointState', 'rclpy'))
 
     def _plant_tf(self, t, js_data):
-        from biped_sim import contact as C
-        from biped_sim import kernel as K
-        from biped_sim.tree import Root
-
-        from .plant_node import BASE, WORLD, TreeInfo
+        from .plant_node import BASE, WORLD
 
         js = self._decode(js_data)
-        side, pivot = T.parse_frame(js.header.frame_id)
-        root = Root(side, pivot)
-        hit = self._trees.get(root)
-        if hit is None:
-            tree = self.model.tree(root)
-            hit = self._trees[root] = (K.pack(tree), TreeInfo.of(tree, 'head_top'), tree.n)
-        kt, info, n = hit
-        q = np.zeros(n)
-        pos = np.asarray(js.position, dtype=np.float64)
-        nj = len(T.JOINT_NAMES)
-        q[info.perm] = info.sgn * pos[:nj]
-        spos = pos[nj:]
-        q[0], q[1] = spos[3], spos[4]
-        W = np.array((spos[0], spos[1], spos[2]), dtype=np.float64)
-        K._joint_transforms(kt, q, self._ws.R, self._ws.ph)
-        C.world_frames(kt, self._ws, self._WR, self._Wp)
-        pel = point_world(self._WR, self._Wp, info.pelvis, info.pelvis_com, W)
+        info, W = self._frames.of(js.header.frame_id, js.position)
+        WR = self._frames.WR
+        pel = point_world(WR, self._frames.Wp, info.pelvis, info.pelvis_com, W)
         self._plant_done.add(t)
-        tf = self.wire.tf([(t, WORLD, BASE, pel, quat_from_matrix(self._WR[info.pelvis]))])
+        tf = self.wire.tf([(t, WORLD, BASE, pel, quat_from_matrix(WR[info.pelvis]))])
         return ('/tf', t, self._ser_tf(tf))
 
     def _rsp_tf(self, t, js_data):

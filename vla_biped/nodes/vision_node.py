@@ -69,7 +69,9 @@ class VisionNode(NodeBase):
                 raise ParamError(f"{fqn}: parameter 'psi_point' must be head_top or "
                                  f"head_centre, got {self.psi_point!r}", name='psi_point')
             self.model = model
-            self._trees = {}
+            from .plant_node import StateFrames
+
+            self._frames = StateFrames(model, self.psi_point)
             self._next_call = 0
             try:
                 self.vision = SimulatedVision(settings, dt_ns=int(model.config.sampling_time_ns))
@@ -173,29 +175,10 @@ class VisionNode(NodeBase):
     def _head_pose(self, msg):
         """(position, quaternion) of the head point: the plant's ground truth, bit for bit
         (the same compiled kinematics on the same tree coordinates)."""
-        from biped_sim import contact as C
-        from biped_sim import kernel as K
         from biped_sim.frames import point_world
-        from biped_sim.tree import Root
 
-        from .plant_node import TreeInfo
-
-        frame = msg.header.frame_id
-        hit = self._trees.get(frame)
-        if hit is None:
-            tree = self.model.tree(Root(*T.parse_frame(frame)))
-            n = tree.n
-            hit = self._trees[frame] = (K.pack(tree), TreeInfo.of(tree, self.psi_point),
-                                        K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3)),
-                                        np.zeros(n))
-        kt, info, ws, WR, Wp, q = hit
-        pos = np.asarray(msg.position, dtype=np.float64)
-        nj = len(T.JOINT_NAMES)
-        q[info.perm] = info.sgn * pos[:nj]
-        q[0], q[1] = pos[nj + 3], pos[nj + 4]
-        W = np.array(pos[nj:nj + 3])
-        K._joint_transforms(kt, q, ws.R, ws.ph)
-        C.world_frames(kt, ws, WR, Wp)
+        info, W = self._frames.of(msg.header.frame_id, msg.position)
+        WR, Wp = self._frames.WR, self._frames.Wp
         head = point_world(WR, Wp, info.head_body, info.head_off, W)
         return head, quat_from_matrix(WR[info.head_body])
 

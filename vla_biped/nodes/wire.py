@@ -32,6 +32,7 @@ from typing import Callable, Dict, Iterable, Sequence
 import numpy as np
 
 from vla_biped.ros import messages as M
+from vla_biped.ros.cdr import CdrError, align, frame_id, js_layout
 from vla_biped.ros.runtime import EMBEDDED, RCLPY
 
 _ENC = b'\x00\x01\x00\x00'
@@ -427,18 +428,22 @@ def _js_layout(frame, names, n_pos, n_vel, n_eff):
     return tuple(out)
 
 
-def ser_joint_state(m) -> bytes:
-    h = m.header
-    p, v, e = m.position, m.velocity, m.effort
-    key = (h.frame_id, tuple(m.name), len(p), len(v), len(e))
+def _joint_state(sec: int, nanosec: int, frame_id: str, names: tuple, p, v, e) -> bytes:
+    """CDR of a sensor_msgs/JointState from its fields (float64 arrays)."""
+    key = (frame_id, names, len(p), len(v), len(e))
     lay = _JS_LAYOUT.get(key)
     if lay is None:
         if len(_JS_LAYOUT) > _CACHE_MAX:
             _JS_LAYOUT.clear()
         lay = _JS_LAYOUT[key] = _js_layout(*key)
-    st = h.stamp
-    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), lay[0], _f64_bytes(p), lay[1],
+    return b''.join((_ENC, _P_TIME(sec, nanosec), lay[0], _f64_bytes(p), lay[1],
                      _f64_bytes(v), lay[2], _f64_bytes(e)))
+
+
+def ser_joint_state(m) -> bytes:
+    h = m.header
+    st = h.stamp
+    return _joint_state(st.sec, st.nanosec, h.frame_id, tuple(m.name), m.position, m.velocity, m.effort)
 
 
 def ser_pose_stamped(m) -> bytes:
@@ -551,17 +556,10 @@ def ser_tf_message(m) -> bytes:
 
 def joint_state_cdr(ns: int, frame_id: str, names: Sequence[str], position, velocity,
                     effort) -> bytes:
-    """CDR of a sensor_msgs/JointState (float64 arrays; ``names`` a tuple)."""
-    key = (frame_id, names, len(position), len(velocity), len(effort))
-    lay = _JS_LAYOUT.get(key)
-    if lay is None:
-        if len(_JS_LAYOUT) > _CACHE_MAX:
-            _JS_LAYOUT.clear()
-        lay = _JS_LAYOUT[key] = _js_layout(frame_id, tuple(names), *key[2:])
+    """CDR of a sensor_msgs/JointState stamped ``ns`` (float64 arrays; ``names`` a tuple)."""
     ns = int(ns)
-    return b''.join((_ENC, _P_TIME(ns // 1_000_000_000, ns % 1_000_000_000), lay[0],
-                     _f64_bytes(position), lay[1], _f64_bytes(velocity), lay[2],
-                     _f64_bytes(effort)))
+    return _joint_state(ns // 1_000_000_000, ns % 1_000_000_000, frame_id, tuple(names), position,
+                        velocity, effort)
 
 
 def float64_array_cdr(data, dims: Sequence[tuple]) -> bytes:
@@ -581,12 +579,6 @@ def clock_cdr(ns: int) -> bytes:
 
 _U32 = struct.Struct('<I').unpack_from
 _I32U32 = struct.Struct('<iI').unpack_from
-
-
-def _al(p: int, n: int) -> int:
-    """``p`` (a byte offset in the message, after the 4-byte encapsulation header) aligned
-    to ``n`` as CDR counts it: from the end of that header."""
-    return 4 + ((p - 4 + n - 1) & ~(n - 1))
 
 
 class _Stamp:
@@ -615,41 +607,6 @@ class JointStateView:
         self.position, self.velocity, self.effort = position, velocity, effort
 
 
-class CdrDecodeError(ValueError):
-    """A CDR message that is not what its type says."""
-
-
-def _js_walk(data):
-    """(frame_id, names, [(count offset, data offset, count)] x 3) of a CDR JointState."""
-    try:
-        flen, = _U32(data, 12)
-        frame = bytes(data[16:16 + flen - 1]).decode('utf-8') if flen else ''
-        p = _al(16 + flen, 4)
-        n, = _U32(data, p)
-        p += 4
-        names = []
-        for _ in range(n):
-            p = _al(p, 4)
-            ln, = _U32(data, p)
-            names.append(bytes(data[p + 4:p + 3 + ln]).decode('utf-8'))
-            p += 4 + ln
-        arrays = []
-        for _ in range(3):
-            p = _al(p, 4)
-            c, = _U32(data, p)
-            cp = p
-            p += 4
-            if c:
-                p = _al(p, 8)
-            arrays.append((cp, p, c))
-            p += 8 * c
-    except (struct.error, UnicodeDecodeError) as exc:
-        raise CdrDecodeError(f'not a JointState: {exc}') from None
-    if p > len(data):
-        raise CdrDecodeError('a JointState shorter than its arrays')
-    return frame, tuple(names), arrays
-
-
 class JointStateDecoder:
     """Decodes CDR JointStates; the layout (frame id, names, array counts) of the last one is
     kept, so a stream of the same layout costs a compare and three buffer views."""
@@ -661,7 +618,8 @@ class JointStateDecoder:
         k = self._key
         if k is None or len(data) != k[0] or data[12:k[1]] != k[2] \
                 or data[k[3]:k[3] + 4] != k[4] or data[k[5]:k[5] + 4] != k[6]:
-            frame, names, arrays = _js_walk(data)
+            names, arrays, _ = js_layout(data)
+            frame, names = frame_id(data), tuple(names)
             (c0, _d0, _n0), (c1, _d1, _n1), (c2, _d2, _n2) = arrays
             # the bytes up to the position data (frame, names, count), and the other counts
             k = self._key = (len(data), arrays[0][1], bytes(data[12:arrays[0][1]]), c1,
@@ -689,19 +647,19 @@ class Float64ArrayDecoder:
                 nd, = _U32(data, p)
                 p += 4
                 for _ in range(nd):
-                    p = _al(p, 4)
+                    p = align(p, 4)
                     ln, = _U32(data, p)
-                    p = _al(p + 4 + ln, 4) + 8
-                p = _al(p, 4) + 4          # data_offset
-                p = _al(p, 4)
+                    p = align(p + 4 + ln, 4) + 8
+                p = align(p, 4) + 4          # data_offset
+                p = align(p, 4)
                 n, = _U32(data, p)
                 p += 4
                 if n:
-                    p = _al(p, 8)
+                    p = align(p, 8)
             except struct.error as exc:
-                raise CdrDecodeError(f'not a Float64MultiArray: {exc}') from None
+                raise CdrError(f'not a Float64MultiArray: {exc}') from None
             if p + 8 * n > len(data):
-                raise CdrDecodeError('a Float64MultiArray shorter than its data')
+                raise CdrError('a Float64MultiArray shorter than its data')
             k = self._key = (len(data), p, bytes(data[4:p]), n)
         return np.frombuffer(data, '<f8', k[3], k[1])
 
@@ -729,4 +687,4 @@ def serialize(msg, type_name: str) -> bytes:
 
 
 __all__ = ['Wire', 'SERIALIZERS', 'serialize', 'joint_state_cdr', 'float64_array_cdr', 'clock_cdr',
-           'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrDecodeError']
+           'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrError']
