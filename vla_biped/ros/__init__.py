@@ -14,7 +14,8 @@ embedded runtime) never imports rclpy.
 
 Modules: ``runtime`` (nodes, contexts, executor, ``run_node``), ``params`` (ROS 2 parameter
 files and ``--ros-args``), ``messages`` (message construction on both runtimes), ``qos``
-(QoS profiles), ``recorder`` (rosbag2/MCAP recording and reading).
+(QoS profiles), ``recorder`` (rosbag2/MCAP recording and reading), ``cdr`` (walking CDR
+messages: the JointState layout, for the nodes' raw decoders and the bag reader).
 
 Every error raised here on purpose derives from :class:`RosRuntimeError`, itself a
 :class:`biped_sim.errors.BipedSimError`.
