@@ -66,12 +66,27 @@ class ControlFrames(NamedTuple):
 
 
 class ChunkOutputs(NamedTuple):
-    """What a chunk leaves: its events, its log rows and the last period's torque."""
+    """What a chunk leaves: its events, its log rows, their trace rows and the last
+    period's torque."""
     ev_all: np.ndarray          # (cap, 3) int64 rows (t_ns, kind ``C.EV_*``, arg) of the chunk's events
     ev_all_n: np.ndarray        # (1,) int64 their count (the caller resets it)
     log: np.ndarray             # (cap, L_LEN) the log rows (biped_sim.log)
     log_n: np.ndarray           # (1,) int64 rows written
     tau: np.ndarray             # (n,) [N m] the torque of the last period (to finish a stopped step)
+    tr: np.ndarray              # (cap, TR_LEN) the trace row of each log row (no rows: no trace)
+
+
+# The trace of a period (``ClosedLoop(trace=True)``), one row beside each log row: what the
+# plant node publishes of that period beyond the log -- the rates at its start, the torque
+# over it, the contact forces of its start as the plant reports them after it
+# (``Plant.contact_forces``), and how many kernel events the chunk had met by its end.
+TR_QD = 0                   # qd (18) at the start of the period
+TR_TAU = 18                 # tau (18) [N m] over the period, tree order
+TR_F = 36                   # support normal, tangential; free toe, heel normal; toe, heel tangential [N]
+TR_EV = 42                  # kernel event rows of the chunk after the period (a count)
+TR_LEN = 43
+TR_FORCES = (C.F_NSUP, C.F_FSUP, C.F_LN, C.F_LN + 1, C.F_LT, C.F_LT + 1)
+TR_FORCES_A = np.array(TR_FORCES, dtype=np.int64)
 
 
 @nb.njit(**_JIT)
@@ -92,7 +107,8 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
     head_body, head_off, support_right = ci.head_body, ci.head_off, ci.support_right
     vmode, vW, vc, qc = vi.vmode, vi.vW, vi.vc, vi.qc
     WR, Wp, row = fr.WR, fr.Wp, fr.row
-    ev_all, ev_all_n, log, log_n, tau = out.ev_all, out.ev_all_n, out.log, out.log_n, out.tau
+    ev_all, ev_all_n, log, log_n, tau, tr = out.ev_all, out.ev_all_n, out.log, out.log_n, out.tau, out.tr
+    forces = sc.forces_out
     n = q.shape[0]
     dt = dt_ns * 1e-9
     W_start = ctl[1:4]
@@ -119,8 +135,14 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
             # the log is of the true state
             C.frames_at(kt, q, ws, cw)
         # log the state at the start of the period
+        lrow = log_n[0]
         log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, cw.WR, cw.Wp, log,
                  log_n)
+        traced = lrow < tr.shape[0]
+        if traced:
+            for j in range(n):
+                tr[lrow, TR_QD + j] = qd[j]
+                tr[lrow, TR_TAU + j] = tau[j]
         evn[0] = 0
         code, used = C.advance(kt, geo, hs, tau, dt, sc)
         for e in range(evn[0]):
@@ -132,6 +154,10 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
                 ev_all_n[0] = m + 1
         if code != C.R_DONE:
             return code, k, used
+        if traced:
+            for j in range(6):
+                tr[lrow, TR_F + j] = forces[TR_FORCES_A[j]]
+            tr[lrow, TR_EV] = ev_all_n[0]
         if ev_all_n[0] > ev_all.shape[0] - C.EVBUF:
             return C.R_DONE, k + 1, 0.0
     return C.R_DONE, n_steps, 0.0
@@ -148,6 +174,37 @@ class LoopResult:
     interrupted: bool = False
     vision: dict | None = None
     exchanges: list = field(default_factory=list)
+    trace: "LoopTrace | None" = None
+
+
+@dataclass
+class TracedExchange:
+    """A support exchange as the plant node publishes it (/gait/exchange_state): the old
+    tree's root, its state before re-rooting, the torque of the period (tree order) and
+    the start of that period [ns]."""
+    t_ns: int
+    period_t_ns: int
+    root: object
+    q: np.ndarray
+    qd: np.ndarray
+    W_p_root: np.ndarray
+    tau: np.ndarray
+
+
+@dataclass
+class LoopTrace:
+    """What ``ClosedLoop(trace=True)`` keeps beyond the log, so that the messages the plant
+    and controller nodes would have published can be written afterwards
+    (``vla_biped.nodes.loop_bag``): ``rows`` (periods, TR_LEN) beside the log rows (TR_*
+    columns); ``state_events[k]``: how many of ``plant.events`` the plant had met when it
+    reached the state t_k (k = 0 .. periods; the last is every event); ``books[k]``:
+    (EnergyBooks, SupportPull) at every ``book_every``-th state and at the last;
+    ``exchanges``: :class:`TracedExchange` records."""
+    rows: np.ndarray
+    state_events: np.ndarray
+    books: dict
+    exchanges: list
+    book_every: int
 
 
 class ClosedLoop:
@@ -157,7 +214,7 @@ class ClosedLoop:
     CHUNK = 5000
 
     def __init__(self, model: Model, params: ControlParams, *, duration_ns: int, log_capacity: int | None = None,
-                 vision=None):
+                 vision=None, trace: bool = False, book_every: int = 500):
         self.model = model
         self.params = params
         self.plant = Plant(model)
@@ -167,6 +224,18 @@ class ClosedLoop:
         dt = self.plant.dt_ns
         cap = log_capacity if log_capacity is not None else self.duration_ns // dt + 2
         self.log = np.zeros((cap, L_LEN))
+        # trace=True: what the node graph would publish beyond the log (LoopTrace)
+        self.tracing = bool(trace)
+        if self.tracing and (vision is not None and vision.camera):
+            raise ValueError("ClosedLoop: trace=True is for ideal vision (the camera's messages come from the "
+                             "vision node: run the node graph)")
+        if self.tracing and book_every < 1:
+            raise ValueError(f"ClosedLoop: book_every must be >= 1, got {book_every!r}")
+        self.book_every = int(book_every)
+        self._tr = np.zeros((cap if self.tracing else 0, TR_LEN))
+        self._state_events = np.zeros(cap + 1 if self.tracing else 0, dtype=np.int64)
+        self._books: dict = {}
+        self._tr_exchanges: list[TracedExchange] = []
         self._log_n = np.zeros(1, dtype=np.int64)
         self._ev_all = np.zeros((4096, 3), dtype=np.int64)
         self._ev_all_n = np.zeros(1, dtype=np.int64)
@@ -183,6 +252,8 @@ class ClosedLoop:
         self._root = pl.root
         self._refresh_tree()
         self.core.start(pl.kt, pl.q, pl.W_p_root, ref_off=self.ref_off)
+        if self.tracing:
+            self._books[0] = (pl.books, pl.support_pull)
 
     @property
     def feedback(self):
@@ -196,8 +267,27 @@ class ClosedLoop:
     def _on_exchange(self, plant: Plant, t_ns: int):
         self.exchanges.append(ExchangeSample(t_ns=int(t_ns), side=plant.root.side, q=plant.q.copy(),
                                              qd=plant.qd.copy()))
+        if self.tracing:
+            self._tr_exchanges.append(TracedExchange(
+                t_ns=int(t_ns), period_t_ns=int(plant.t_ns), root=plant.root, q=plant.q.copy(),
+                qd=plant.qd.copy(), W_p_root=plant.W_p_root.copy(), tau=self.core.tau.copy()))
         self.core.on_exchange(plant.kt, plant.q, plant.W_p_root, t_ns=plant.t_ns, t_exchange_ns=t_ns,
                               ref_off=self.ref_off)
+
+    def _trace_period_end(self, row: int):
+        """The trace of period ``row``, ended in Python (a handed-back or single step): the
+        forces the plant reports after it and every event met by then."""
+        pl = self.plant
+        f = pl.contact_forces()
+        self._tr[row, TR_F:TR_F + 6] = (f["support_normal"], f["support_tangential"], f["free_toe_normal"],
+                                       f["free_heel_normal"], f["free_toe_tangential"], f["free_heel_tangential"])
+        self._state_events[row + 1] = len(pl.events)
+
+    def _trace_books(self):
+        pl = self.plant
+        k = pl.t_ns // pl.dt_ns
+        if k % self.book_every == 0:
+            self._books[k] = (pl.books, pl.support_pull)
 
     def _after_step(self):
         pl = self.plant
@@ -254,6 +344,9 @@ class ClosedLoop:
             # chunks end at whole seconds, where the energy books are checked
             to_check = (pl.BOOK_CHECK_NS - pl.t_ns % pl.BOOK_CHECK_NS) // pl.dt_ns
             n = min(self.CHUNK, to_check, (self.duration_ns - pl.t_ns) // pl.dt_ns)
+            if self.tracing:
+                # chunks end at the states whose energy books the trace keeps
+                n = min(n, self.book_every - (pl.t_ns // pl.dt_ns) % self.book_every)
             if n <= 0:
                 break
             est = None
@@ -274,10 +367,16 @@ class ClosedLoop:
                                   ref_off=self.ref_off, record_head=False).copy()
                 if self.vision is not None:
                     self._true_frames()
+                row = int(self._log_n[0])
                 log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().hs.mode, pl.W_p_root,
                          np.int64(self.head_body), self.head_off, pl.root.side == "right", np.int64(pl.t_ns), core.WR,
                          core.Wp, self.log, self._log_n)
+                if self.tracing:
+                    self._tr[row, TR_QD:TR_QD + pl.tree.n] = pl.qd
+                    self._tr[row, TR_TAU:TR_TAU + pl.tree.n] = tau
                 pl.step(tau=tau)
+                if self.tracing:
+                    self._trace_period_end(row)
                 self._refresh_tree()
             else:
                 core = self.core
@@ -288,16 +387,24 @@ class ClosedLoop:
                 vi = VisionInputs(vmode=core.vmode, vW=core.vW, vc=core.vc, qc=core.qc)
                 fr = ControlFrames(ws=core.ws, WR=core.WR, Wp=core.Wp, row=core.row)
                 out = ChunkOutputs(ev_all=self._ev_all, ev_all_n=self._ev_all_n, log=self.log, log_n=self._log_n,
-                                   tau=core.tau)
+                                   tau=core.tau, tr=self._tr)
+                row0, base = int(self._log_n[0]), len(pl.events)
                 code, k, used = run_chunk(pl.kt, pl.geo, hs, sc, ci, vi, fr, out, np.int64(pl.t_ns),
                                           np.int64(pl.dt_ns), np.int64(n))
                 pl.absorb_steps(n_steps=int(k), events=self._ev_all[: int(self._ev_all_n[0])], code=int(code),
                                 used=float(used), tau=core.tau.copy())
                 self._ev_all_n[0] = 0
+                if self.tracing:
+                    k = int(k)
+                    self._state_events[row0 + 1:row0 + k + 1] = base + self._tr[row0:row0 + k, TR_EV].astype(np.int64)
+                    if code != C.R_DONE:
+                        self._trace_period_end(row0 + k)
                 if code != C.R_DONE:
                     self._refresh_tree()
             self._after_step()
             pl.check_books_if_due()
+            if self.tracing:
+                self._trace_books()
             if est is not None and not est.lost:
                 self.feedback.on_estimate(est.t_ns, est.W_p_H)
                 self.core.sync_feedback()
@@ -308,6 +415,14 @@ class ClosedLoop:
         if self.vision is not None and not interrupted and pl.t_ns >= self._next_vision:
             # the camera also sees the final state (as the vision node does): statistics only
             self._vision_now()
+        trace = None
+        if self.tracing:
+            periods = int(self._log_n[0])
+            self._state_events[periods] = len(pl.events)      # the last state: every event
+            self._books[pl.t_ns // pl.dt_ns] = (pl.books, pl.support_pull)
+            trace = LoopTrace(rows=self._tr[:periods].copy(), state_events=self._state_events[:periods + 1].copy(),
+                              books=dict(self._books), exchanges=list(self._tr_exchanges),
+                              book_every=self.book_every)
         return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])].copy(), interrupted=interrupted,
                           vision=self.vision.stats() if self.vision is not None else None,
-                          exchanges=list(self.exchanges))
+                          exchanges=list(self.exchanges), trace=trace)

@@ -56,15 +56,19 @@ class _StopFlag:
             signal.signal(sig, old)
 
 
-def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, stop_requested=None):
-    """Run the closed loop; returns (summary dict, LoopResult)."""
+def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, stop_requested=None,
+             trace: bool = False, book_every: int = 500):
+    """Run the closed loop; returns (summary dict, LoopResult).  ``trace``: keep what the node
+    graph would publish (``LoopResult.trace``, energy books every ``book_every`` periods), for
+    ``vla_biped.nodes.loop_bag.write_loop_bag``."""
     cfg = cfg if cfg is not None else load_model(spec.config)
     model = model_from_config(cfg)
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
     # one period first, so that loading (or, after an install, compiling) the kernels is
     # not counted in the run's wall time and real-time factor
     ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns, vision=spec.vision).run()
-    loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)), vision=spec.vision)
+    loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)), vision=spec.vision,
+                      trace=trace, book_every=book_every)
     t0 = time.perf_counter()
     res: LoopResult = loop.run(progress=progress, stop_requested=stop_requested)
     wall = time.perf_counter() - t0

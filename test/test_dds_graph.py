@@ -18,12 +18,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from support.bags import read_topics as read
 from vla_biped.ros.runtime import rclpy_importable
 
 pytestmark = pytest.mark.skipif(not rclpy_importable(), reason='rclpy is not installed')
@@ -77,18 +77,6 @@ def launch_run(out: Path, spec, params, *, extra=(), on_line=None, late_recorder
     holder['launch'] = launch
     first = ['vision', 'controller', 'plant'] if late_recorder else None
     return launch.run(first), lines
-
-
-def read(bag):
-    """{topic: [(log time, decoded message)]} through rosbags."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    out = defaultdict(list)
-    with AnyReader([Path(bag)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
-        for c, t, raw in r.messages():
-            out[c.topic].append((t, r.deserialize(raw, c.msgtype)))
-    return out
 
 
 def in_process_torques(model, params, duration_ns):

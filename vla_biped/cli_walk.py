@@ -18,6 +18,7 @@ from biped_sim.config import load_model
 from biped_vision.errors import VisionConfigError
 from biped_vision.simulated import POLICIES, TARGETS, VisionSettings
 
+from biped_control.params import control_params
 from biped_control.walk import WalkSpec, _StopFlag, one_line, progress_printer, run_walk, write_outputs
 
 TABLE_COLUMNS = (("case", "case"), ("kpz", "Kp_z"), ("d", "D"), ("steps", "steps"),
@@ -107,8 +108,12 @@ def _walk_args(p):
     p.add_argument("--duration", type=float, help="simulated seconds (default 30)")
     p.add_argument("--out", default="runs/walk", help="output directory (default runs/walk)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--no-bag", action="store_true",
-                   help="run the in-process loop (same results, faster) instead of the node graph with its bag")
+    p.add_argument("--no-bag", action="store_true", help="no bag: the compiled loop and the report only")
+    p.add_argument("--graph", action="store_true",
+                   help="run the ROS 2 node graph in process (embedded runtime: plant, controller, vision, "
+                        "robot_state_publisher and recorder nodes exchanging messages) instead of the compiled "
+                        "loop; the same results and the same bag, several times slower (camera vision always "
+                        "runs the graph)")
     _vision_args(p)
 
 
@@ -117,9 +122,27 @@ def _fail(msg: str) -> int:
     return 2
 
 
+def _bag_progress(sim_s: float, stream=sys.stderr):
+    """A progress callback for the bag's writing: the state reached of ``sim_s`` seconds."""
+    tty = stream.isatty()
+    last = [-5.0]
+
+    def cb(t_ns: int):
+        t = t_ns * 1e-9
+        if not tty and t - last[0] < 5.0:
+            return
+        last[0] = t
+        msg = f"  writing the bag: t = {t:6.2f} / {sim_s:.2f} s"
+        stream.write(("\r" + msg) if tty else (msg + "\n"))
+        stream.flush()
+    return cb
+
+
 @command("walk", "run a closed-loop walk (Visual Lifting + feedforward) and write its report", _walk_args)
 def cmd_walk(args) -> int:
     cfg = load_model(getattr(args, "config", None))
+    if args.no_bag and args.graph:
+        return _fail("--graph records a bag: it does not go with --no-bag")
     try:
         spec = _spec(args, cfg)
         out = _writable_dir(args.out)
@@ -131,20 +154,39 @@ def cmd_walk(args) -> int:
            f"target {v.target})")
     print(f"walking: case {spec.case if spec.case is not None else '-'}, {spec.duration_s:g} s, {vis} -> {out}",
           file=sys.stderr)
+    bag = None
     with _StopFlag() as flag:
         if args.no_bag:
             summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
                                     stop_requested=lambda: flag.stop)
-        else:
+        elif args.graph or v.camera:
             # the ROS 2 node graph on the embedded runtime, every topic recorded to out/bag
             from vla_biped.nodes.graph import walk_graph
             summary, res = walk_graph(spec, cfg=cfg, out_dir=out, progress=progress_printer(spec.duration_s),
                                       stop_requested=lambda: flag.stop, handle_signals=False)
+            bag = res.bag
+        else:
+            # the compiled loop, then the messages the node graph would have sent (loop_bag)
+            from vla_biped.nodes.loop_bag import book_every, write_loop_bag
+            summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
+                                    stop_requested=lambda: flag.stop, trace=True, book_every=book_every())
+            if sys.stderr.isatty():
+                print(file=sys.stderr)
+            bag = out / "bag"
+            sim_s = summary["simulated_time_s"]
+            t0 = time.perf_counter()
+            counts = write_loop_bag(res, params=control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d),
+                                    bag_path=bag, case=spec.case, duration_s=spec.duration_s,
+                                    progress=_bag_progress(sim_s))
+            if sys.stderr.isatty():
+                print(file=sys.stderr)
+            print(f"bag: {sum(counts.values())} messages on {len(counts)} topics in "
+                  f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     files = write_outputs(out, summary, res, plots_on=not args.no_plots)
-    if getattr(res, "bag", None):
-        files.append(f"bag ({res.bag})")
+    if bag is not None:
+        files.append(f"bag ({bag})")
     print(one_line(summary))
     print(f"wrote {', '.join(files)} in {out}", file=sys.stderr)
     return 0
@@ -306,7 +348,7 @@ def _run_args(p):
 
 @command("run", "the main job: the paper's case 4 walk for 30 s with its full report", _run_args)
 def cmd_run(args) -> int:
-    args.case, args.kpz, args.d, args.no_plots, args.no_bag = 4, None, None, False, False
+    args.case, args.kpz, args.d, args.no_plots, args.no_bag, args.graph = 4, None, None, False, False, False
     return cmd_walk(args)
 
 

@@ -180,6 +180,22 @@ def _prepare_bag_dir(path: Path) -> Path:
     return path
 
 
+def graph_context(params_file=None, ros_args: Optional[List[str]] = None) -> EmbeddedContext:
+    """The embedded context of a run: ``params_file`` (None: the package's
+    ``config/params.yaml``, as the launch file; False: none) and more global ``ros_args``."""
+    if params_file is None:
+        params_file = default_params_file()
+    args = ['--ros-args', '--params-file', str(params_file)] if params_file else []
+    return EmbeddedContext(args + list(ros_args or []))
+
+
+def bag_custom_data(model: Model, params: ControlParams, *, case, duration_s: float) -> dict:
+    """The bag metadata of a run (rosbag2 custom_data; the model file as an MCAP record)."""
+    return {'vla_biped.case': str(case), 'vla_biped.duration_s': repr(duration_s),
+            'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d),
+            MODEL_KEY: model_yaml(model.config)}
+
+
 def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=None,
               record: bool = True, *, case=None, duration_s: Optional[float] = None,
               progress: Optional[Callable[[int], None]] = None,
@@ -217,10 +233,7 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
         if out_dir is None:
             raise RosRuntimeError('run_graph: record=True needs an out_dir for the bag')
         bag_path = _prepare_bag_dir(Path(out_dir) / bag_name)
-    if params_file is None:
-        params_file = default_params_file()
-    args = ['--ros-args', '--params-file', str(params_file)] if params_file else []
-    ctx = EmbeddedContext(args + list(ros_args or []))
+    ctx = graph_context(params_file, ros_args)
     common = {}
     if control_period_s is not None:
         common['control_period'] = float(control_period_s)
@@ -253,10 +266,7 @@ def run_graph(model: Model, params: ControlParams, duration_ns: int, out_dir=Non
         if record:   # last: a bad parameter of another node leaves no empty bag behind
             rec = nodes['recorder'] = classes['recorder'](
                 context=ctx, parameter_overrides={'bag_path': str(bag_path)},
-                custom_data={'vla_biped.case': str(case),
-                             'vla_biped.duration_s': repr(duration_s),
-                             'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d),
-                             MODEL_KEY: model_yaml(model.config)})
+                custom_data=bag_custom_data(model, params, case=case, duration_s=duration_s))
         node_names = ctx.node_names()
         topic_list = ctx.topic_list()
         dt = plant.dt_ns
