@@ -33,8 +33,9 @@ def _both(cfg, spec, tmp_path):
     ls, lres = run_walk(spec, cfg=cfg, trace=True, book_every=book_every())
     bag = tmp_path / 'loop' / 'bag'
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
-    counts = write_loop_bag(lres, params=params, bag_path=bag, case=spec.case, duration_s=spec.duration_s)
-    return gs, gres.bag, ls, lres, bag, counts
+    lb = write_loop_bag(lres, params=params, bag_path=bag, case=spec.case, duration_s=spec.duration_s)
+    assert lb.path == bag and lb.cut_at_ns is None
+    return gs, gres.bag, ls, lres, bag, lb.message_counts
 
 
 def _metadata(bag):
@@ -115,6 +116,23 @@ def test_an_interrupted_loop_bag_ends_like_the_graph_s(model, tmp_path):
     assert e['input'] == res.plant.books.input
 
 
+def test_a_stopped_writing_cuts_the_bag_where_it_was(model, tmp_path):
+    params = control_params(model.config, case=4)
+    res = ClosedLoop(model, params, duration_ns=1_000_000_000, trace=True, book_every=book_every()).run()
+    asked = {'n': 0}
+
+    def stop():
+        asked['n'] += 1
+        return asked['n'] >= 2           # asked at state 1000, then 2000
+    lb = write_loop_bag(res, params=params, bag_path=tmp_path / 'bag', case=4, duration_s=1.0,
+                        stop_requested=stop)
+    assert lb.cut_at_ns == 1999 * 200_000
+    b = read_topics(lb.path)
+    assert b['/joint_states'][-1][0] == lb.cut_at_ns and len(b['/joint_states']) == 2000
+    assert lb.message_counts['/joint_states'] == 2000
+    assert not [m for _, m in b['/gait/events'] if m.name == 'run_end']
+
+
 def test_bad_uses_are_clear_errors(model, tmp_path):
     params = control_params(model.config, case=4)
     res = ClosedLoop(model, params, duration_ns=1_000_000).run()
@@ -155,3 +173,33 @@ def test_dataclass_fields_of_the_trace(model):
         assert x.t_ns == y.t_ns and x.root.side == y.side and np.array_equal(x.q, y.q)
         assert x.period_t_ns <= x.t_ns < x.period_t_ns + 200_000
         assert dataclasses.is_dataclass(x) and x.tau.shape == (18,)
+
+
+def test_ctrl_c_during_biped_walk_finishes_run_report_and_bag(tmp_path):
+    """SIGINT while the loop runs: the run ends at the next chunk (interrupted), then its bag
+    is written to the end of the run, with the plant's run_end interrupted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / 'w'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+    p = subprocess.Popen([sys.executable, '-m', 'vla_biped', 'walk', '--duration', '60', '--no-plots',
+                          '--out', str(out)], stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        for line in p.stderr:
+            if 'real-time factor' in line:      # the loop is running (5 s simulated)
+                p.send_signal(signal.SIGINT)
+                break
+        rest, err = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err[-3000:]
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['interrupted'] is True and 5.0 <= s['simulated_time_s'] < 60.0
+    b = read_topics(out / 'bag')
+    ev = b['/gait/events'][-1]
+    assert ev[1].name == 'run_end' and ev[1].message == 'interrupted'
+    assert ev[0] == b['/joint_states'][-1][0] == round(s['simulated_time_s'] * 1e9)

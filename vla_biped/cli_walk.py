@@ -175,13 +175,21 @@ def cmd_walk(args) -> int:
             bag = out / "bag"
             sim_s = summary["simulated_time_s"]
             t0 = time.perf_counter()
-            counts = write_loop_bag(res, params=control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d),
-                                    bag_path=bag, case=spec.case, duration_s=spec.duration_s,
-                                    progress=_bag_progress(sim_s))
+            # a Ctrl-C meanwhile cuts the bag where it is (the report is still written)
+            flag.stop = False
+            lb = write_loop_bag(res, params=control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d),
+                                bag_path=bag, case=spec.case, duration_s=spec.duration_s,
+                                progress=_bag_progress(sim_s), stop_requested=lambda: flag.stop)
             if sys.stderr.isatty():
                 print(file=sys.stderr)
+            counts = lb.message_counts
             print(f"bag: {sum(counts.values())} messages on {len(counts)} topics in "
                   f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+            if lb.cut_at_ns is not None:
+                note = (f"the bag was cut at t = {lb.cut_at_ns * 1e-9:.4f} s (Ctrl-C while it was written); "
+                        "the report covers the whole run")
+                summary.setdefault("notes", []).append(note)
+                print(f"note: {note}", file=sys.stderr)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     files = write_outputs(out, summary, res, plots_on=not args.no_plots)

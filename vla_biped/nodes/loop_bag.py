@@ -21,11 +21,13 @@ Usage::
 
     loop = ClosedLoop(model, params, duration_ns=..., trace=True, book_every=energy_decimation)
     res = loop.run()
-    counts = write_loop_bag(res, params=params, bag_path=out / 'bag', case=4, duration_s=30.0)
+    bag = write_loop_bag(res, params=params, bag_path=out / 'bag', case=4, duration_s=30.0)
 """
 
 from __future__ import annotations
 
+import bisect
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
@@ -105,32 +107,40 @@ class TracedPlant:
         self.exchange_times_ns = pl.exchange_times_ns
         self.E_Q0 = pl.E_Q0
         self.steps = pl.steps
-        self._kt: Dict[Root, object] = {}
+        #: (log side, log pivot-is-toe) -> (root, tree, packed tree)
+        self._roots: Dict[tuple, tuple] = {}
         # footsteps published by state k: the initial one and one per exchange of a period < k
-        self._ex_period = np.array([x.period_t_ns for x in res.trace.exchanges], dtype=np.int64)
+        self._ex_period = [x.period_t_ns for x in res.trace.exchanges]
+        self._state_events = res.trace.state_events.tolist()
         self.k = -1
+
+    def _root_of(self, key: tuple, root: Optional[Root] = None) -> tuple:
+        hit = self._roots.get(key)
+        if hit is None:
+            if root is None:
+                root = Root('right' if key[0] else 'left', 'toe' if key[1] else 'heel')
+            tree = self.model.tree(root)
+            hit = self._roots[key] = (root, tree, K.pack(tree))
+        return hit
 
     def at(self, k: int) -> 'TracedPlant':
         self.k = k
-        self.t_ns = k * self.dt_ns
+        self.t_ns = t = k * self.dt_ns
         if k < self.periods:
             row = self._log[k]
-            self.root = Root('right' if row[L_SIDE] else 'left', 'toe' if row[L_PIVTOE] else 'heel')
+            self.root, self.tree, self.kt = self._root_of((row[L_SIDE], row[L_PIVTOE]))
             self.q = row[L_Q:L_Q + 18]
             self.W_p_root = row[L_ROOT:L_ROOT + 3]
             self.qd = self._tr.rows[k, TR_QD:TR_QD + 18]
             self._code = int(row[L_MODE])
         else:
             pl = self._plant
-            self.root, self.q, self.qd, self.W_p_root = pl.root, pl.q, pl.qd, pl.W_p_root
+            self.root, self.tree, self.kt = self._root_of(
+                (float(pl.root.side == 'right'), float(pl.root.pivot == 'toe')), pl.root)
+            self.q, self.qd, self.W_p_root = pl.q, pl.qd, pl.W_p_root
             self._code = None
-        self.tree = self.model.tree(self.root)
-        kt = self._kt.get(self.root)
-        if kt is None:
-            kt = self._kt[self.root] = K.pack(self.tree)
-        self.kt = kt
-        self.events.n = int(self._tr.state_events[k])
-        self.support_positions.n = 1 + int(np.count_nonzero(self._ex_period < self.t_ns))
+        self.events.n = self._state_events[k]
+        self.support_positions.n = 1 + bisect.bisect_left(self._ex_period, t)
         return self
 
     # what PlantNode reads
@@ -201,14 +211,25 @@ def _end_reason(res: LoopResult) -> Optional[str]:
     return None if res.interrupted else 'duration'
 
 
+@dataclass
+class LoopBag:
+    """What :func:`write_loop_bag` wrote: the bag directory, the messages per topic, and
+    where the bag was cut short when the writing was stopped (None: the whole run)."""
+    path: Path
+    message_counts: Dict[str, int]
+    cut_at_ns: Optional[int] = None
+
+
 def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=None,
                    duration_s: float, params_file=None, ros_args: Optional[List[str]] = None,
-                   progress: Optional[Callable[[int], None]] = None) -> Dict[str, int]:
+                   progress: Optional[Callable[[int], None]] = None,
+                   stop_requested: Optional[Callable[[], bool]] = None) -> LoopBag:
     """Write the bag of the traced closed-loop run ``res`` to ``bag_path`` (replaced if it is
-    a previous bag) as the node graph records that run (module doc); returns the messages
-    per topic.  ``params``: the run's controller parameters; ``params_file``, ``ros_args``: as
-    ``run_graph`` (the plant's decimations, the recorder's chunking ...); ``progress(t_ns)``
-    every 5000 states."""
+    a previous bag) as the node graph records that run (module doc).  ``params``: the run's
+    controller parameters; ``params_file``, ``ros_args``: as ``run_graph`` (the plant's
+    decimations, the recorder's chunking ...); ``progress(t_ns)`` every 5000 states;
+    ``stop_requested()`` (asked every 1000 states) returning True cuts the bag at the state
+    reached (finished and readable, without the run's end: ``LoopBag.cut_at_ns``)."""
     if res.trace is None:
         raise RosRuntimeError('write_loop_bag needs a run of ClosedLoop(trace=True)')
     model = res.plant.model
@@ -245,7 +266,11 @@ def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=Non
         cmd = zeros
         side = view.at(0).root.side
         rsp.start()
+        cut = None
         for k in range(view.periods + 1):
+            if stop_requested is not None and k % 1000 == 0 and k and stop_requested():
+                cut = (k - 1) * view.dt_ns
+                break
             view.at(k)
             plant._applied = cmd
             plant._side_at_step = side
@@ -262,18 +287,18 @@ def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=Non
             spin()
             if progress is not None and k % 5000 == 0:
                 progress(view.t_ns)
-        if final is None:           # interrupted: what PlantNode.end_run sends
+        if final is None and cut is None:      # interrupted: what PlantNode.end_run sends
             plant._publish_clock(view.t_ns)
             plant._publish_run_end('interrupted')
             plant._publish_energy()
             spin()
-        if exchanges:
+        if exchanges and cut is None:
             raise RosRuntimeError(f'write_loop_bag: {len(exchanges)} exchange(s) outside the traced periods')
     finally:
         if rec is not None:
             rec.close()
         ctx.shutdown()
-    return rec.message_counts if rec is not None else {}
+    return LoopBag(path=bag, message_counts=rec.message_counts, cut_at_ns=cut)
 
 
-__all__ = ['TracedPlant', 'write_loop_bag', 'book_every', 'DEFAULT_BOOK_EVERY']
+__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'book_every', 'DEFAULT_BOOK_EVERY']

@@ -305,8 +305,10 @@ def markdown() -> str:
            '`python -m vla_biped.nodes.topics > docs/topics.md`; do not edit by hand. -->', '',
            'The same node classes run as separate rclpy processes (`biped launch`, `ros2 run '
            'vla_biped <node>`, `ros2 launch vla_biped walk.launch.py`) and in one process on '
-           'the embedded lockstep runtime (`biped walk`, `vla_biped.nodes.graph.run_graph`), '
-           'which writes the same bag (topics, types, log times, decoded messages). All stamps '
+           'the embedded lockstep runtime (`biped walk --graph`, `vla_biped.nodes.graph.run_graph`), '
+           'which writes the same bag (topics, types, log times, decoded messages); `biped walk` '
+           'writes that bag too, after the compiled loop, by driving the plant node\'s publishing '
+           'over the loop\'s trace (`vla_biped.nodes.loop_bag`). All stamps '
            'and bag log times are simulated time in integer ns. Rates assume the paper\'s '
            'sampling time T = 0.2 ms (5 kHz); decimations are plant parameters '
            '(config/params.yaml).', '',
