@@ -271,4 +271,9 @@ def _vision(model: Model, quick: bool) -> dict:
 def _graph(model: Model, quick: bool) -> dict:
     """The full node graph with recording on the embedded runtime, next to the in-process loop."""
     from .nodes.graph import graph_bench
-    return graph_bench(model, quick)
+    from .nodes.loop_bag import loop_bag_real_time_factor
+    out = graph_bench(model, quick)
+    # what biped walk does with its bag, on the same case and duration
+    out["walk_with_bag_real_time_factor"] = round(
+        loop_bag_real_time_factor(model, out["graph_duration_s"]), 3)
+    return out

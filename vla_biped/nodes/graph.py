@@ -375,26 +375,7 @@ def graph_bench(model: Model, quick: bool = False, *, case: int = 4) -> dict:
     s, _ = run_walk(WalkSpec(case=case, duration_s=dur), cfg=model.config)   # loading not timed
     return {'graph_real_time_factor': round(rtf, 3), 'graph_simulated_s': round(s['simulated_time_s'], 4),
             'graph_in_process_real_time_factor': round(s['real_time_factor'], 3)
-            if s['real_time_factor'] else None, 'graph_duration_s': dur,
-            'walk_with_bag_real_time_factor': round(loop_bag_real_time_factor(model, dur, case=case), 3)}
-
-
-def loop_bag_real_time_factor(model: Model, duration_s: float, *, case: int = 4) -> float:
-    """Simulated seconds per wall second of what ``biped walk`` does with its bag: the
-    traced compiled loop, then its bag (``vla_biped.nodes.loop_bag``) in a temporary folder."""
-    from biped_control.walk import WalkSpec, run_walk
-
-    from .loop_bag import book_every, write_loop_bag
-
-    params = control_params(model.config, case=case)
-    every = book_every()
-    with tempfile.TemporaryDirectory(prefix='vla_biped_bench_') as tmp:
-        t0 = time.perf_counter()
-        s, res = run_walk(WalkSpec(case=case, duration_s=duration_s), cfg=model.config, trace=True,
-                          book_every=every)
-        write_loop_bag(res, params=params, bag_path=Path(tmp) / 'bag', case=case, duration_s=duration_s)
-        wall = time.perf_counter() - t0
-    return s['simulated_time_s'] / wall
+            if s['real_time_factor'] else None, 'graph_duration_s': dur}
 
 
 __all__ = ['run_graph', 'walk_graph', 'graph_real_time_factor', 'graph_bench', 'GraphResult',

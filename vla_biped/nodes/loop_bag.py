@@ -27,6 +27,8 @@ Usage::
 from __future__ import annotations
 
 import bisect
+import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
@@ -34,10 +36,12 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 
 from biped_control.loop import TR_F, TR_QD, TR_TAU, LoopResult
-from biped_control.params import ControlParams
+from biped_control.params import ControlParams, control_params
+from biped_control.walk import WalkSpec, run_walk
 from biped_sim import kernel as K
 from biped_sim.energy import link_energies
 from biped_sim.kinematics import point_position
+from biped_sim.model import Model
 from biped_sim.log import L_MODE, L_PIVTOE, L_Q, L_ROOT, L_SIDE, mode_name
 from biped_sim.tree import Root
 from biped_sim.urdf import urdf_string
@@ -301,4 +305,19 @@ def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=Non
     return LoopBag(path=bag, message_counts=rec.message_counts, cut_at_ns=cut)
 
 
-__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'book_every', 'DEFAULT_BOOK_EVERY']
+def loop_bag_real_time_factor(model: Model, duration_s: float, *, case: int = 4) -> float:
+    """Simulated seconds per wall second of what ``biped walk`` does with its bag: the
+    traced compiled loop, then its bag (``vla_biped.nodes.loop_bag``) in a temporary folder."""
+    params = control_params(model.config, case=case)
+    every = book_every()
+    with tempfile.TemporaryDirectory(prefix='vla_biped_bench_') as tmp:
+        t0 = time.perf_counter()
+        s, res = run_walk(WalkSpec(case=case, duration_s=duration_s), cfg=model.config, trace=True,
+                          book_every=every)
+        write_loop_bag(res, params=params, bag_path=Path(tmp) / 'bag', case=case, duration_s=duration_s)
+        wall = time.perf_counter() - t0
+    return s['simulated_time_s'] / wall
+
+
+__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'book_every', 'loop_bag_real_time_factor',
+           'DEFAULT_BOOK_EVERY']
