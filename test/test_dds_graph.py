@@ -55,8 +55,9 @@ def custom_data(spec, params):
             'vla_biped.kpz': repr(params.kp[2]), 'vla_biped.d': repr(params.d)}
 
 
-def launch_run(out: Path, spec, params, *, extra=(), on_line=None, late_recorder=False):
-    """The four processes for ``spec``; returns (exit status, output lines).
+def launch_run(out: Path, spec, params, *, extra=(), on_line=None, late_recorder=False, node_extra=None):
+    """The four processes for ``spec``; returns (exit status, output lines).  ``extra``:
+    more plant arguments; ``node_extra``: more arguments per node name.
     ``late_recorder``: the recorder starts only once the plant has reported from its
     constructor, so that the run is lossless only if the start handshake waits for it."""
     lines = []
@@ -69,11 +70,12 @@ def launch_run(out: Path, spec, params, *, extra=(), on_line=None, late_recorder
         if on_line is not None:
             on_line(node, line)
     meta = '[' + ', '.join(f'"{k}={v}"' for k, v in custom_data(spec, params).items()) + ']'
+    node_args = {'plant': ['-p', f'plant:duration_s:={spec.duration_s!r}', *extra],
+                 'recorder': ['-p', f'recorder:bag_path:={out / "bag"}', '-p', f'recorder:metadata:={meta}']}
+    for node, more in (node_extra or {}).items():
+        node_args[node] = node_args.get(node, []) + list(more)
     launch = Launch(default_params_file(), env=dds_env(), cwd=out, on_line=seen,
-                    out=open(os.devnull, 'w'),
-                    node_args={'plant': ['-p', f'plant:duration_s:={spec.duration_s!r}', *extra],
-                               'recorder': ['-p', f'recorder:bag_path:={out / "bag"}',
-                                            '-p', f'recorder:metadata:={meta}']})
+                    out=open(os.devnull, 'w'), node_args=node_args)
     holder['launch'] = launch
     first = ['vision', 'controller', 'plant'] if late_recorder else None
     return launch.run(first), lines
@@ -111,6 +113,8 @@ def test_four_processes_run_the_walk(dds):
     assert any('run ended (duration) at t = 0.2000 s' in line for line in plant), plant
     # lockstep from the first period: no command ever came late
     assert not any('no torque command' in line for line in plant), plant
+    # every node found the readers it waits for (none started on its startup timeout)
+    assert not any('without a complete graph' in line for _, line in dds['lines']), dds['lines']
     assert {n for n, _ in dds['lines']} == {'plant', 'vision', 'controller', 'recorder'}
 
 
@@ -192,6 +196,30 @@ def test_biped_analyze_gives_the_in_process_summary(model, dds, tmp_path):
             continue
         assert got[k] == v, (k, got[k], v)
     assert got['simulated_time_s'] == DURATION_S
+
+
+def test_camera_vision_over_dds_is_lockstep(model, tmp_path):
+    """Camera vision (the vision node estimates the head pose from simulated images, the
+    controller uses the newest estimate): the vision node is off the lockstep, so the
+    controller waits for every image due (released before the period) -- the run over DDS
+    is the embedded one, message for message, estimates and commands alike."""
+    from biped_vision.simulated import VisionSettings
+    from support.bags import differences
+
+    spec = WalkSpec(case=CASE, duration_s=0.3, vision=VisionSettings(mode='camera'))
+    params = control_params(model.config, case=CASE)
+    _, ref = walk_graph(spec, cfg=model.config, out_dir=tmp_path / 'ref', handle_signals=False)
+    out = tmp_path / 'dds'
+    out.mkdir()
+    status, lines = launch_run(out, spec, params, node_extra={
+        'vision': ['-p', 'vision:mode:=camera'], 'controller': ['-p', 'controller:head_source:=estimate']})
+    plant = [line for node, line in lines if node == 'plant']
+    assert status == 0, '\n'.join(f'[{n}] {l}' for n, l in lines[-30:])
+    assert not any('no torque command' in line for line in plant), plant
+    real, want = read(out / 'bag'), read(ref.bag)
+    # 100 Hz frames released 20 ms after their image: 29 in 0.3 s, each answered
+    assert len(want['/head_pose']) + sum(m.name == 'frame_lost' for _, m in want['/head_pose/status']) == 29
+    assert differences(real, want, T.TOPIC_BY_NAME) == []
 
 
 def _children_of(pid, needle):

@@ -24,11 +24,15 @@ rebuilt from the topics:
   and the torque is used as is; a different measurement adds the exact Visual Lifting term
   of the difference, J_h^T K_p (head_state - head_measured) (world-parallel axes; for
   head-fixed axes rotated by the head orientation of the state model).
-  ``head_source: estimate`` (camera vision): the newest estimate received is used, with the
+  ``head_source: estimate`` (camera vision): the newest estimate is used, with the
   dead-reckoned support point and without the slip, as
   :class:`biped_control.head_feedback.HeadFeedback` describes (``estimate_policy`` hold |
   predict), through the same ``ControllerCore`` as the in-process loop
-  (``ClosedLoop(vision=...)``).
+  (``ClosedLoop(vision=...)``).  As there, an estimate counts from the period after its
+  release; the vision node is off the lockstep, so before commanding a state the controller
+  waits until every image released before it is answered (an estimate on ``/head_pose`` or a
+  ``frame_lost`` on ``/head_pose/status``; the camera's schedule from the ``vision_mode``
+  report, which it waits for at the first state): over DDS the run is the embedded one.
 
 It answers every ``/joint_states`` (with ``head_source: vision`` the ``/head_pose`` of
 the same stamp too) that falls on a control instant with one ``/effort_controller/commands``
@@ -134,6 +138,12 @@ class ControllerNode(NodeBase):
         self._js = self._head = None
         self._t_state: Optional[int] = None  # stamp of the latest /joint_states
         self._last_cmd_t: Optional[int] = None
+        # head_source estimate: the camera's schedule from the vision node's vision_mode
+        # report, (frame period, first release) [ns] or IDEAL; the captures answered (an
+        # estimate or a frame_lost report each); the estimates not yet applied, by release
+        self._vision_schedule = None
+        self._answered = 0
+        self._estimates: list = []
         self._free_floating = False
         self.finished = False
         self.commands = 0
@@ -156,10 +166,14 @@ class ControllerNode(NodeBase):
     def _subscribe(self):
         subs = {'/gait/events': self._on_event, '/gait/mode': self._on_mode,
                 '/gait/exchange_state': self._on_exchange_state, '/head_pose': self._on_head,
-                '/joint_states': self._on_joint_states}
+                '/head_pose/status': self._on_vision_status, '/joint_states': self._on_joint_states}
+        if self.head_source == 'state':
+            # the head point comes from the state; the subscriptions stay (ignored), so that the
+            # vision node's start handshake finds the reader the topic table names
+            subs['/head_pose'] = subs['/head_pose/status'] = _ignore
+        elif self.head_source == 'vision':
+            subs['/head_pose/status'] = _ignore
         for t in T.subscribed_by('controller'):
-            if t.name == '/head_pose' and self.head_source == 'state':
-                continue      # the head point comes from the state
             if t.name == '/joint_states' and self.runtime == RCLPY:
                 # the state as CDR, decoded by wire.JointStateDecoder (no rclpy message)
                 decode, on_js = JointStateDecoder(), self._on_joint_states
@@ -280,11 +294,55 @@ class ControllerNode(NodeBase):
     def _on_head(self, msg):
         self._head = msg
         if self.head_source == 'estimate':
-            if self.feedback is not None:
-                p = msg.pose.pose.position
-                self.feedback.on_estimate(_stamp(msg), (p.x, p.y, p.z))
-            return
+            # applied from the period after its release on, as the in-process loop does
+            # (_due_estimates), whenever it arrives
+            p = msg.pose.pose.position
+            self._estimates.append((_stamp(msg), (p.x, p.y, p.z)))
+            self._answered += 1
         self._try()
+
+    def _on_vision_status(self, msg):
+        """head_source estimate: the vision node's reports (``/head_pose/status``)."""
+        vals = {kv.key: kv.value for kv in msg.values}
+        if msg.name == 'vision_mode':
+            if msg.message != 'camera':
+                self._vision_schedule = IDEAL
+            else:
+                from biped_vision.simulated import release_ns
+
+                frame_ns = int(round(1e9 / float(vals['frame_rate_hz']) / self.dt_ns)) * self.dt_ns
+                first = release_ns(0, latency_ns=int(round(float(vals['latency_s']) * 1e9)),
+                                   dt_ns=self.dt_ns)
+                self._vision_schedule = (frame_ns, first)
+        elif msg.name == 'frame_lost':
+            self._answered += 1
+        self._try()
+
+    def _due_estimates(self, t: int) -> bool:
+        """head_source estimate, before the command of the state at ``t``: True once the
+        vision node has answered every image released at or before the previous period
+        (its capture k * frame period is released at k * frame period + first release),
+        those estimates applied in order; False to wait (rclpy: the vision node is off the
+        lockstep, and its answers may come after the state they are due for).  The schedule
+        comes first: the vision node reports it at the first state."""
+        sch = self._vision_schedule
+        if sch is None:
+            return False
+        if sch is not IDEAL:
+            frame_ns, first = sch
+            last = t - self.dt_ns - first
+            if self._answered < (last // frame_ns + 1 if last >= 0 else 0):
+                return False
+        fb = self.feedback
+        if self._estimates and fb is not None:
+            keep = []
+            for t_c, p in sorted(self._estimates):
+                if sch is IDEAL or t_c + sch[1] <= t - self.dt_ns:
+                    fb.on_estimate(t_c, p)
+                else:
+                    keep.append((t_c, p))
+            self._estimates = keep
+        return True
 
     def _on_joint_states(self, msg):
         self._js = msg
@@ -302,6 +360,8 @@ class ControllerNode(NodeBase):
         if self.head_source == 'vision' and (head is None or _stamp(head) != t):
             return
         if t % self.control_period_ns != 0:
+            return
+        if self.head_source == 'estimate' and not self._due_estimates(t):
             return
         self._last_cmd_t = t
         self._command(t, js, head)
@@ -370,6 +430,14 @@ class ControllerNode(NodeBase):
         for j in HEAD_CHAIN:
             if j != 1:
                 tau[j] += J[:, j] @ dF
+
+
+#: the vision node is in ideal mode: its estimates are the true poses, used as they come
+IDEAL = 'ideal'
+
+
+def _ignore(msg):
+    pass
 
 
 def _stamp(msg) -> int:

@@ -189,11 +189,12 @@ TOPICS: Tuple[Topic, ...] = (
           '`frame_rate_hz`, published `latency_s` after its image, covariance x y z [m] then '
           'rotation vector x y z [rad], world; the controller uses the newest, '
           '`head_source: estimate`)'),
-    Topic('/head_pose/status', 'diagnostic_msgs/msg/DiagnosticStatus', ('vision',), (),
-          'event', '', _R100,
+    Topic('/head_pose/status', 'diagnostic_msgs/msg/DiagnosticStatus', ('vision',),
+          ('controller',), 'event', '', _R100,
           'the vision node\'s reports: name `vision_mode` (OK, once at the first state: mode '
           'and settings as values), `frame_lost` (WARN, camera: message = reason, values t_ns '
-          '= image time, n_points)'),
+          '= image time, n_points); the controller (`head_source: estimate`) takes the '
+          'camera\'s schedule from `vision_mode` and counts a `frame_lost` as an answer'),
     Topic('/effort_controller/commands', 'std_msgs/msg/Float64MultiArray', ('controller',),
           ('plant',), 'control', '', _R10,
           'ros2_control effort command: 16 efforts [N m] in /joint_states order (layout dim '
@@ -327,7 +328,10 @@ def markdown() -> str:
            '`plant:ground_truth_decimation:=1`). Camera vision: the vision node takes '
            '`/joint_states` (the camera sees the true head pose of every state, by the '
            'plant\'s kinematics) and the controller uses the newest estimate '
-           '(`head_source: estimate`), not waiting for it.', '',
+           '(`head_source: estimate`): an estimate counts from the period after its release, and '
+           'before commanding a state the controller waits until the vision node has answered '
+           'every image released before it (an estimate, or a `frame_lost` report), so the run '
+           'over DDS is the embedded one.', '',
            f'QoS: every writer of a volatile topic keeps the last {WRITER_DEPTH} samples '
            '(`topics.writer_qos`), so a reliable reader that falls behind (the recorder, on '
            'loaded cores) has 0.2 s of slack before a sample could be overwritten unacknowledged; '

@@ -31,6 +31,7 @@ import numpy as np
 from biped_sim.frames import matrix_from_quat, quat_from_matrix
 from vla_biped.ros import ParamError
 from vla_biped.ros.runtime import EMBEDDED, RCLPY, NodeBase, run_node
+from vla_biped.ros.qos import QosProfile
 from biped_vision.errors import VisionConfigError
 from biped_vision.simulated import MODES, SimulatedVision, VisionSettings
 
@@ -105,7 +106,11 @@ class VisionNode(NodeBase):
     def _subscribe(self):
         if self.vision is not None and self._state_sub is None:
             js = T.topic('/joint_states')
-            self._state_sub = self.create_subscription(js.type, js.name, self._on_state, js.qos)
+            # every state: a capture or release instant missed would leave the controller
+            # waiting for its answer (it waits for each image due); the lockstep bounds the
+            # backlog to about a frame period
+            qos = QosProfile(depth=T.WRITER_DEPTH, reliability=js.qos.reliability)
+            self._state_sub = self.create_subscription(js.type, js.name, self._on_state, qos)
             if self.runtime == RCLPY:
                 # the plant's handshake waits for this node's ground-truth subscription (the
                 # table's), so that one comes once the state is matched: nothing is missed
