@@ -236,6 +236,10 @@ class ClosedLoop:
         self._state_events = np.zeros(cap + 1 if self.tracing else 0, dtype=np.int64)
         self._books: dict = {}
         self._tr_exchanges: list[TracedExchange] = []
+        #: the run's time up to which the log, the trace and the plant's lists are complete
+        #: (set after every chunk's bookkeeping): a reader in another thread (a bag writer
+        #: following the run) may use every period that ends at or before it
+        self.ready_ns = 0
         self._log_n = np.zeros(1, dtype=np.int64)
         self._ev_all = np.zeros((4096, 3), dtype=np.int64)
         self._ev_all_n = np.zeros(1, dtype=np.int64)
@@ -273,6 +277,15 @@ class ClosedLoop:
                 qd=plant.qd.copy(), W_p_root=plant.W_p_root.copy(), tau=self.core.tau.copy()))
         self.core.on_exchange(plant.kt, plant.q, plant.W_p_root, t_ns=plant.t_ns, t_exchange_ns=t_ns,
                               ref_off=self.ref_off)
+
+    @property
+    def live_trace(self) -> LoopTrace:
+        """The trace as it is being written (trace=True): the loop's own arrays, complete for
+        the periods up to :attr:`ready_ns`; :meth:`run`'s result holds the trimmed copy."""
+        if not self.tracing:
+            raise ValueError("ClosedLoop: live_trace needs trace=True")
+        return LoopTrace(rows=self._tr, state_events=self._state_events, books=self._books,
+                         exchanges=self._tr_exchanges, book_every=self.book_every)
 
     def _trace_period_end(self, row: int):
         """The trace of period ``row``, ended in Python (a handed-back or single step): the
@@ -408,6 +421,7 @@ class ClosedLoop:
             if est is not None and not est.lost:
                 self.feedback.on_estimate(est.t_ns, est.W_p_H)
                 self.core.sync_feedback()
+            self.ready_ns = pl.t_ns
             if progress is not None:
                 progress(pl.t_ns)
             if first_chunk:
@@ -420,6 +434,7 @@ class ClosedLoop:
             periods = int(self._log_n[0])
             self._state_events[periods] = len(pl.events)      # the last state: every event
             self._books[pl.t_ns // pl.dt_ns] = (pl.books, pl.support_pull)
+            self.ready_ns = pl.t_ns
             trace = LoopTrace(rows=self._tr[:periods].copy(), state_events=self._state_events[:periods + 1].copy(),
                               books=dict(self._books), exchanges=list(self._tr_exchanges),
                               book_every=self.book_every)

@@ -36,6 +36,7 @@ class _StopFlag:
 
     def __init__(self):
         self.stop = False
+        self.on_stop = None         # called at a Ctrl-C too (a bag writer cuts its bag there)
         self._old = {}
 
     def __enter__(self):
@@ -50,6 +51,8 @@ class _StopFlag:
         if self.stop:               # a second Ctrl-C: give up at once
             raise KeyboardInterrupt
         self.stop = True
+        if self.on_stop is not None:
+            self.on_stop()
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():
@@ -57,10 +60,11 @@ class _StopFlag:
 
 
 def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, stop_requested=None,
-             trace: bool = False, book_every: int = 500):
+             trace: bool = False, book_every: int = 500, on_loop=None):
     """Run the closed loop; returns (summary dict, LoopResult).  ``trace``: keep what the node
     graph would publish (``LoopResult.trace``, energy books every ``book_every`` periods), for
-    ``vla_biped.nodes.loop_bag.write_loop_bag``."""
+    ``vla_biped.nodes.loop_bag``; ``on_loop(loop)``: called with the ``ClosedLoop`` just before
+    it runs (a bag writer that follows it starts there)."""
     cfg = cfg if cfg is not None else load_model(spec.config)
     model = model_from_config(cfg)
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
@@ -69,6 +73,8 @@ def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, s
     ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns, vision=spec.vision).run()
     loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)), vision=spec.vision,
                       trace=trace, book_every=book_every)
+    if on_loop is not None:
+        on_loop(loop)
     t0 = time.perf_counter()
     res: LoopResult = loop.run(progress=progress, stop_requested=stop_requested)
     wall = time.perf_counter() - t0

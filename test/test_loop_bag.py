@@ -61,6 +61,26 @@ def test_the_loop_bag_is_the_graph_bag_message_for_message(walk):
     assert _metadata(gbag) == _metadata(lbag)
 
 
+def test_a_bag_written_while_the_loop_runs_is_the_same_bag(model, walk, tmp_path):
+    """BagFollower (what biped walk uses): the bag written by a thread following the run."""
+    from vla_biped.nodes.loop_bag import BagFollower
+
+    gs, gbag = walk[0], walk[1]
+    params = control_params(model.config, case=4)
+    holder = {}
+
+    def follow(loop):
+        holder['f'] = BagFollower(loop, params=params, bag_path=tmp_path / 'bag', case=4, duration_s=2.0).start()
+    s, res = run_walk(WalkSpec(case=4, duration_s=2.0), cfg=model.config, trace=True, book_every=book_every(),
+                      on_loop=follow)
+    lb = holder['f'].finish(res)
+    assert lb.cut_at_ns is None
+    assert differences(read_topics(gbag), read_topics(lb.path), T.TOPIC_BY_NAME) == []
+    assert _metadata(gbag) == _metadata(lb.path)
+    import sys
+    assert sys.getswitchinterval() == 0.005          # restored
+
+
 def test_the_loop_bag_of_a_fall(model, tmp_path):
     spec = WalkSpec(case=None, kpz=0.0, d=0.0, duration_s=1.0)
     gs, gbag, ls, res, lbag, _ = _both(model.config, spec, tmp_path)

@@ -126,6 +126,8 @@ def _bag_progress(sim_s: float, stream=sys.stderr):
     """A progress callback for the bag's writing: the state reached of ``sim_s`` seconds."""
     tty = stream.isatty()
     last = [-5.0]
+    if not tty:
+        last[0] = 0.0
 
     def cb(t_ns: int):
         t = t_ns * 1e-9
@@ -166,25 +168,44 @@ def cmd_walk(args) -> int:
                                       stop_requested=lambda: flag.stop, handle_signals=False)
             bag = res.bag
         else:
-            # the compiled loop, then the messages the node graph would have sent (loop_bag)
-            from vla_biped.nodes.loop_bag import book_every, write_loop_bag
-            summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
-                                    stop_requested=lambda: flag.stop, trace=True, book_every=book_every())
-            if sys.stderr.isatty():
-                print(file=sys.stderr)
+            # the compiled loop, and the messages the node graph would have sent, written by a
+            # thread that follows it (vla_biped.nodes.loop_bag)
+            from vla_biped.nodes.loop_bag import BagFollower, book_every
             bag = out / "bag"
-            sim_s = summary["simulated_time_s"]
+            params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
+            holder = {}
+
+            def follow(loop):
+                holder["f"] = BagFollower(loop, params=params, bag_path=bag, case=spec.case,
+                                          duration_s=spec.duration_s).start()
+
             t0 = time.perf_counter()
-            # a Ctrl-C meanwhile cuts the bag where it is (the report is still written)
-            flag.stop = False
-            lb = write_loop_bag(res, params=control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d),
-                                bag_path=bag, case=spec.case, duration_s=spec.duration_s,
-                                progress=_bag_progress(sim_s), stop_requested=lambda: flag.stop)
-            if sys.stderr.isatty():
-                print(file=sys.stderr)
+            res = None
+            try:
+                summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
+                                        stop_requested=lambda: flag.stop, trace=True, book_every=book_every(),
+                                        on_loop=follow)
+                if sys.stderr.isatty():
+                    print(file=sys.stderr)
+                follower = holder["f"]
+                # what is left of the bag is written now (a Ctrl-C cuts it there; the report is
+                # still written)
+                follower.progress = _bag_progress(res.plant.t_ns * 1e-9)
+                flag.stop = False
+                flag.on_stop = follower.cut
+                lb = follower.finish(res)
+            except BaseException:
+                f = holder.get("f")
+                if f is not None:          # the bag as far as it got, finished
+                    f.cut()
+                    try:
+                        f.finish(res)
+                    except BaseException:
+                        pass
+                raise
             counts = lb.message_counts
-            print(f"bag: {sum(counts.values())} messages on {len(counts)} topics in "
-                  f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+            print(f"bag: {sum(counts.values())} messages on {len(counts)} topics, {time.perf_counter() - t0:.1f} s "
+                  "with the run", file=sys.stderr)
             if lb.cut_at_ns is not None:
                 note = (f"the bag was cut at t = {lb.cut_at_ns * 1e-9:.4f} s (Ctrl-C while it was written); "
                         "the report covers the whole run")

@@ -26,7 +26,6 @@ Usage::
 
 from __future__ import annotations
 
-import bisect
 import tempfile
 import time
 from dataclasses import dataclass
@@ -35,7 +34,7 @@ from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
-from biped_control.loop import TR_F, TR_QD, TR_TAU, LoopResult
+from biped_control.loop import TR_F, TR_QD, TR_TAU, LoopResult, LoopTrace
 from biped_control.params import ControlParams, control_params
 from biped_control.walk import WalkSpec, run_walk
 from biped_sim import kernel as K
@@ -98,25 +97,38 @@ class TracedPlant:
     state ``k`` (0 .. periods; the last is the plant's final state).  Energy books exist at
     the states the trace kept them (``LoopTrace.books``); asking for others is an error."""
 
-    def __init__(self, res: LoopResult):
-        if res.trace is None:
-            raise RosRuntimeError('write_loop_bag needs a run of ClosedLoop(trace=True)')
-        pl = self._plant = res.plant
+    def __init__(self, plant, log: np.ndarray, trace: LoopTrace, periods: Optional[int]):
+        pl = self._plant = plant
         self.model = pl.model
         self.dt_ns = pl.dt_ns
-        self._log, self._tr = res.log, res.trace
-        self.periods = len(res.log)
+        self._log, self._tr = log, trace
+        #: the periods of the run (its last state is the plant's final one); None while the
+        #: run goes on (a live trace: :meth:`finish` sets it)
+        self.periods = periods
         self.events = _Prefix(pl.events)
         self.support_positions = _Prefix(pl.support_positions)
         self.exchange_times_ns = pl.exchange_times_ns
         self.E_Q0 = pl.E_Q0
-        self.steps = pl.steps
         #: (log side, log pivot-is-toe) -> (root, tree, packed tree)
         self._roots: Dict[tuple, tuple] = {}
         # footsteps published by state k: the initial one and one per exchange of a period < k
-        self._ex_period = [x.period_t_ns for x in res.trace.exchanges]
-        self._state_events = res.trace.state_events.tolist()
+        self._n_ex = 0
         self.k = -1
+
+    @classmethod
+    def of(cls, res: LoopResult) -> 'TracedPlant':
+        """Over the result of a ``ClosedLoop(trace=True)`` run."""
+        if res.trace is None:
+            raise RosRuntimeError('write_loop_bag needs a run of ClosedLoop(trace=True)')
+        return cls(res.plant, res.log, res.trace, len(res.log))
+
+    def finish(self, periods: int):
+        """The run ended after ``periods`` periods: the plant's state is the last one."""
+        self.periods = int(periods)
+
+    @property
+    def steps(self) -> int:
+        return self._plant.steps
 
     def _root_of(self, key: tuple, root: Optional[Root] = None) -> tuple:
         hit = self._roots.get(key)
@@ -128,9 +140,13 @@ class TracedPlant:
         return hit
 
     def at(self, k: int) -> 'TracedPlant':
+        """State ``k`` (states in increasing order; a live trace: only states whose period
+        has ended, or the last one once the run is finished)."""
+        if k < self.k:
+            self._n_ex = 0
         self.k = k
         self.t_ns = t = k * self.dt_ns
-        if k < self.periods:
+        if self.periods is None or k < self.periods:
             row = self._log[k]
             self.root, self.tree, self.kt = self._root_of((row[L_SIDE], row[L_PIVTOE]))
             self.q = row[L_Q:L_Q + 18]
@@ -143,8 +159,11 @@ class TracedPlant:
                 (float(pl.root.side == 'right'), float(pl.root.pivot == 'toe')), pl.root)
             self.q, self.qd, self.W_p_root = pl.q, pl.qd, pl.W_p_root
             self._code = None
-        self.events.n = self._state_events[k]
-        self.support_positions.n = 1 + bisect.bisect_left(self._ex_period, t)
+        self.events.n = int(self._tr.state_events[k])
+        ex = self._tr.exchanges
+        while self._n_ex < len(ex) and ex[self._n_ex].period_t_ns < t:
+            self._n_ex += 1
+        self.support_positions.n = 1 + self._n_ex
         return self
 
     # what PlantNode reads
@@ -224,6 +243,92 @@ class LoopBag:
     cut_at_ns: Optional[int] = None
 
 
+class _Writer:
+    """The nodes of the graph but the plant's physics and the controller, over a
+    :class:`TracedPlant` (module doc): :meth:`state` publishes what state k brings,
+    :meth:`end` what the end of the run does, :meth:`close` finishes the bag."""
+
+    def __init__(self, view: TracedPlant, *, params: ControlParams, bag_path, case, duration_s: float,
+                 params_file=None, ros_args: Optional[List[str]] = None):
+        model = view.model
+        self.view = view
+        self.path = _prepare_bag_dir(Path(bag_path))
+        self.ctx = ctx = graph_context(params_file, ros_args)
+        self.rec = None
+        try:
+            self.rsp = RobotStatePublisher(context=ctx,
+                                           parameter_overrides={'robot_description': urdf_string(model)})
+            vision = VisionNode(context=ctx, model=model)
+            if vision.vision is not None:
+                raise RosRuntimeError('write_loop_bag: the vision node is in camera mode; the loop ran ideal '
+                                      'vision')
+            ctrl = NodeBase('controller', context=ctx)
+            cmd_topic = T.topic(T.COMMAND_TOPIC)
+            self.cmd_pub = ctrl.create_publisher(cmd_topic.type, cmd_topic.name, T.writer_qos(cmd_topic))
+            plant = self.plant = PlantNode(context=ctx, model=model, parameter_overrides={
+                'duration_s': int(round(duration_s * 1e9)) / 1e9, 'psi_point': params.psi_point})
+            if plant.control_steps != 1:
+                raise RosRuntimeError(f'write_loop_bag: control_period is {plant.control_steps} sampling '
+                                      'periods; the loop\'s controller acts every period')
+            if plant.energy_dec != view._tr.book_every:
+                raise RosRuntimeError(f'write_loop_bag: energy_decimation is {plant.energy_dec}, the loop kept '
+                                      f'the books every {view._tr.book_every} periods')
+            self.rec = RecorderNode(context=ctx, parameter_overrides={'bag_path': str(self.path)},
+                                    custom_data=bag_custom_data(model, params, case=case, duration_s=duration_s))
+        except BaseException:
+            self.close()
+            raise
+        plant.plant = view
+        self.wire = Wire(plant.runtime)
+        self.cmd = np.zeros(len(T.JOINT_NAMES))
+        self.side = None
+        self.n_ex = 0
+        self.rsp.start()
+
+    def state(self, k: int, final: Optional[str] = None):
+        """The messages of state k (``final``: the plant node's end reason at the last state),
+        then, unless it is the last, the command of period k and its exchanges."""
+        view, plant = self.view, self.plant
+        view.at(k)
+        if self.side is None:
+            self.side = view.root.side
+        plant._applied = self.cmd
+        plant._side_at_step = self.side
+        plant._publish_state(final)
+        if final is None and (view.periods is None or k < view.periods):
+            info = plant._info(view.tree)
+            self.cmd = cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
+            self.side = view.root.side
+            self.cmd_pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
+            ex = view._tr.exchanges
+            while self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns:
+                x = ex[self.n_ex]
+                self.n_ex += 1
+                plant._cmd = cmd
+                plant._on_exchange(_Snapshot(view.model, x), x.t_ns)
+        self.ctx.spin_until_idle()
+
+    def end(self, reason: Optional[str]):
+        """After the last state: an interrupted run (``reason`` None) ends as PlantNode.end_run."""
+        if reason is None:
+            plant = self.plant
+            plant._publish_clock(self.view.t_ns)
+            plant._publish_run_end('interrupted')
+            plant._publish_energy()
+            self.ctx.spin_until_idle()
+        left = len(self.view._tr.exchanges) - self.n_ex
+        if left:
+            raise RosRuntimeError(f'write_loop_bag: {left} exchange(s) outside the traced periods')
+
+    def close(self) -> Dict[str, int]:
+        counts = {}
+        if self.rec is not None:
+            self.rec.close()
+            counts = self.rec.message_counts
+        self.ctx.shutdown()
+        return counts
+
+
 def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=None,
                    duration_s: float, params_file=None, ros_args: Optional[List[str]] = None,
                    progress: Optional[Callable[[int], None]] = None,
@@ -233,91 +338,154 @@ def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=Non
     controller parameters; ``params_file``, ``ros_args``: as ``run_graph`` (the plant's
     decimations, the recorder's chunking ...); ``progress(t_ns)`` every 5000 states;
     ``stop_requested()`` (asked every 1000 states) returning True cuts the bag at the state
-    reached (finished and readable, without the run's end: ``LoopBag.cut_at_ns``)."""
-    if res.trace is None:
-        raise RosRuntimeError('write_loop_bag needs a run of ClosedLoop(trace=True)')
-    model = res.plant.model
-    bag = _prepare_bag_dir(Path(bag_path))
-    ctx = graph_context(params_file, ros_args)
-    duration_ns = int(round(duration_s * 1e9))
-    rec = None
+    reached (finished and readable, without the run's end: ``LoopBag.cut_at_ns``).
+    :class:`BagFollower` writes the same bag while the run goes on."""
+    view = TracedPlant.of(res)
+    w = _Writer(view, params=params, bag_path=bag_path, case=case, duration_s=duration_s,
+                params_file=params_file, ros_args=ros_args)
+    cut = None
     try:
-        rsp = RobotStatePublisher(context=ctx, parameter_overrides={'robot_description': urdf_string(model)})
-        vision = VisionNode(context=ctx, model=model)
-        if vision.vision is not None:
-            raise RosRuntimeError('write_loop_bag: the vision node is in camera mode; the loop ran ideal vision')
-        ctrl = NodeBase('controller', context=ctx)
-        cmd_topic = T.topic(T.COMMAND_TOPIC)
-        cmd_pub = ctrl.create_publisher(cmd_topic.type, cmd_topic.name, T.writer_qos(cmd_topic))
-        plant = PlantNode(context=ctx, model=model,
-                          parameter_overrides={'duration_s': duration_ns / 1e9, 'psi_point': params.psi_point})
-        if plant.control_steps != 1:
-            raise RosRuntimeError(f'write_loop_bag: control_period is {plant.control_steps} sampling periods; '
-                                  'the loop\'s controller acts every period')
-        if plant.energy_dec != res.trace.book_every:
-            raise RosRuntimeError(f'write_loop_bag: energy_decimation is {plant.energy_dec}, the loop kept the '
-                                  f'books every {res.trace.book_every} periods')
-        rec = RecorderNode(context=ctx, parameter_overrides={'bag_path': str(bag)},
-                           custom_data=bag_custom_data(model, params, case=case, duration_s=duration_s))
-        view = TracedPlant(res)
-        plant.plant = view
-        wire = Wire(plant.runtime)
-        rows = res.trace.rows
-        exchanges = list(res.trace.exchanges)
         final = _end_reason(res)
-        spin = ctx.spin_until_idle
-        zeros = np.zeros(len(T.JOINT_NAMES))
-        cmd = zeros
-        side = view.at(0).root.side
-        rsp.start()
-        cut = None
         for k in range(view.periods + 1):
             if stop_requested is not None and k % 1000 == 0 and k and stop_requested():
                 cut = (k - 1) * view.dt_ns
                 break
-            view.at(k)
-            plant._applied = cmd
-            plant._side_at_step = side
-            plant._publish_state(final if k == view.periods else None)
-            if k < view.periods:
-                info = plant._info(view.tree)
-                cmd = info.sgn * rows[k, TR_TAU:TR_TAU + 18][info.perm]
-                side = view.root.side
-                cmd_pub.publish(wire.float64_array(cmd, _CMD_DIMS))
-                while exchanges and exchanges[0].period_t_ns == view.t_ns:
-                    ex = exchanges.pop(0)
-                    plant._cmd = cmd
-                    plant._on_exchange(_Snapshot(model, ex), ex.t_ns)
-            spin()
+            w.state(k, final if k == view.periods else None)
             if progress is not None and k % 5000 == 0:
                 progress(view.t_ns)
-        if final is None and cut is None:      # interrupted: what PlantNode.end_run sends
-            plant._publish_clock(view.t_ns)
-            plant._publish_run_end('interrupted')
-            plant._publish_energy()
-            spin()
-        if exchanges and cut is None:
-            raise RosRuntimeError(f'write_loop_bag: {len(exchanges)} exchange(s) outside the traced periods')
+        if cut is None:
+            w.end(final)
     finally:
-        if rec is not None:
-            rec.close()
-        ctx.shutdown()
-    return LoopBag(path=bag, message_counts=rec.message_counts, cut_at_ns=cut)
+        counts = w.close()
+    return LoopBag(path=w.path, message_counts=counts, cut_at_ns=cut)
+
+
+class BagFollower:
+    """Write the bag of a traced ``ClosedLoop`` (``trace=True``) in a thread while it runs
+    (the loop's compiled chunks release the GIL: the bag costs about what the loop does, and
+    the two share the cores).  The same bag as :func:`write_loop_bag` of its result.
+
+    ``start()`` before ``loop.run()``, then ``finish(result)`` (joins; returns the
+    :class:`LoopBag`; re-raises what failed in the thread); ``cut()`` makes the thread stop
+    at the state it is at (Ctrl-C), the bag finished there.  ``progress(t_ns)``: every 5000
+    states written.
+
+    While it runs, the interpreter's thread switch interval is ``SWITCH_S`` (restored by
+    ``finish``): at Python's default 5 ms the loop's thread waits that long for the GIL
+    after each compiled chunk (30 s walk, this machine: 16.8 s with the default, 13.1 s with
+    0.2 ms; one after the other 17.2 s)."""
+
+    POLL_S = 0.002
+    SWITCH_S = 0.0002
+
+    def __init__(self, loop, *, params: ControlParams, bag_path, case=None, duration_s: float,
+                 params_file=None, ros_args: Optional[List[str]] = None,
+                 progress: Optional[Callable[[int], None]] = None):
+        import threading
+
+        self.loop = loop
+        self.view = TracedPlant(loop.plant, loop.log, loop.live_trace, None)
+        self._args = dict(params=params, bag_path=bag_path, case=case, duration_s=duration_s,
+                          params_file=params_file, ros_args=ros_args)
+        self.progress = progress
+        self._res: Optional[LoopResult] = None
+        self._cut = False
+        self._done = threading.Event()
+        self._error: Optional[BaseException] = None
+        self._bag: Optional[LoopBag] = None
+        self.written_ns = 0
+        # the nodes and the bag are made here, so that a bad parameter fails before the run
+        self._writer = _Writer(self.view, **self._args)
+        self._thread = threading.Thread(target=self._run, name='loop-bag', daemon=True)
+
+    def start(self) -> 'BagFollower':
+        import sys
+
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(self.SWITCH_S)
+        self._thread.start()
+        return self
+
+    _switch = None
+
+    def cut(self):
+        self._cut = True
+        self._done.set()
+
+    def finish(self, res: Optional[LoopResult]) -> LoopBag:
+        """The run ended with ``res`` (None: it failed; the bag is cut where it is)."""
+        if res is None:
+            self._cut = True
+        else:
+            self._res = res
+        self._done.set()
+        if self._thread.is_alive() or self._thread.ident is not None:
+            self._thread.join()
+        else:                   # never started: finish the bag here
+            self._run()
+        if self._switch is not None:
+            import sys
+
+            sys.setswitchinterval(self._switch)
+            self._switch = None
+        if self._error is not None:
+            raise self._error
+        return self._bag
+
+    def _run(self):
+        w, view, loop = self._writer, self.view, self.loop
+        dt = view.dt_ns
+        k, cut = 0, None
+        try:
+            while True:
+                if self._cut:
+                    cut = (k - 1) * dt if k else 0
+                    break
+                res = self._res
+                if res is not None:
+                    if view.periods is None:
+                        view.finish(len(res.log))
+                    if k > view.periods:
+                        break
+                    w.state(k, _end_reason(res) if k == view.periods else None)
+                elif (k + 1) * dt <= loop.ready_ns:
+                    w.state(k)
+                else:
+                    self._done.wait(self.POLL_S)
+                    continue
+                self.written_ns = k * dt
+                if self.progress is not None and k % 5000 == 0:
+                    self.progress(view.t_ns)
+                k += 1
+            if cut is None:
+                w.end(_end_reason(self._res))
+        except BaseException as exc:      # re-raised by finish()
+            self._error = exc
+        finally:
+            try:
+                counts = w.close()
+            except BaseException as exc:
+                self._error = self._error or exc
+                counts = {}
+            self._bag = LoopBag(path=w.path, message_counts=counts, cut_at_ns=cut)
 
 
 def loop_bag_real_time_factor(model: Model, duration_s: float, *, case: int = 4) -> float:
     """Simulated seconds per wall second of what ``biped walk`` does with its bag: the
-    traced compiled loop, then its bag (``vla_biped.nodes.loop_bag``) in a temporary folder."""
+    traced compiled loop with a :class:`BagFollower` writing its bag in a temporary folder."""
     params = control_params(model.config, case=case)
-    every = book_every()
+    holder = {}
     with tempfile.TemporaryDirectory(prefix='vla_biped_bench_') as tmp:
+        def follow(loop):
+            holder['f'] = BagFollower(loop, params=params, bag_path=Path(tmp) / 'bag', case=case,
+                                      duration_s=duration_s).start()
         t0 = time.perf_counter()
         s, res = run_walk(WalkSpec(case=case, duration_s=duration_s), cfg=model.config, trace=True,
-                          book_every=every)
-        write_loop_bag(res, params=params, bag_path=Path(tmp) / 'bag', case=case, duration_s=duration_s)
+                          book_every=book_every(), on_loop=follow)
+        holder['f'].finish(res)
         wall = time.perf_counter() - t0
     return s['simulated_time_s'] / wall
 
 
-__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'book_every', 'loop_bag_real_time_factor',
+__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'BagFollower', 'book_every', 'loop_bag_real_time_factor',
            'DEFAULT_BOOK_EVERY']
