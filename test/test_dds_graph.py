@@ -222,6 +222,21 @@ def test_camera_vision_over_dds_is_lockstep(model, tmp_path):
     assert differences(real, want, T.TOPIC_BY_NAME) == []
 
 
+def test_a_recorder_of_some_topics_does_not_hold_the_start_up(model, dds, tmp_path):
+    """recorder:topics names a subset: the bag has those (every message), and the start
+    handshake completes at once (the recorder still subscribes to every topic)."""
+    spec, params = dds['spec'], dds['params']
+    keep = ['/clock', '/joint_states', '/gait/events']
+    status, lines = launch_run(tmp_path, spec, params, node_extra={
+        'recorder': ['-p', f'recorder:topics:=[{", ".join(keep)}]']})
+    assert status == 0, '\n'.join(f'[{n}] {l}' for n, l in lines[-30:])
+    assert not any('without a complete graph' in line for _, line in lines), lines
+    real, ref = read(tmp_path / 'bag'), dds['refmsgs']
+    assert sorted(real) == sorted(keep)
+    for name in keep:
+        assert [t for t, _ in real[name]] == [t for t, _ in ref[name]], name
+
+
 def _children_of(pid, needle):
     out = []
     for d in Path('/proc').iterdir():

@@ -122,8 +122,9 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def _bag_progress(sim_s: float, stream=sys.stderr):
+def _bag_progress(sim_s: float, stream=None):
     """A progress callback for the bag's writing: the state reached of ``sim_s`` seconds."""
+    stream = stream if stream is not None else sys.stderr
     tty = stream.isatty()
     last = [-5.0]
     if not tty:

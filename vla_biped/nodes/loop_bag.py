@@ -14,14 +14,20 @@ robot_state_publisher answer them as in the graph, and the recorder taps them at
 simulated times.  So the bag has the same topics, types, log times and decoded messages as
 the graph's (tested message for message), while the physics ran compiled.
 
-Ideal vision and a controller acting every sampling period only (``biped walk``'s runs); the
-camera's messages come from the vision node running in the graph.
+:class:`BagFollower` writes the same bag in a thread while the loop runs (what ``biped
+walk`` does).  Ideal vision and a controller acting every sampling period only (``biped
+walk``'s runs); the camera's messages come from the vision node running in the graph.
 
 Usage::
 
-    loop = ClosedLoop(model, params, duration_ns=..., trace=True, book_every=energy_decimation)
+    loop = ClosedLoop(model, params, duration_ns=..., trace=True, book_every=book_every())
     res = loop.run()
     bag = write_loop_bag(res, params=params, bag_path=out / 'bag', case=4, duration_s=30.0)
+
+    # or while it runs
+    follower = BagFollower(loop, params=params, bag_path=out / 'bag', case=4, duration_s=30.0).start()
+    res = loop.run()
+    bag = follower.finish(res)
 """
 
 from __future__ import annotations

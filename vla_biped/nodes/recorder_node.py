@@ -34,7 +34,9 @@ Parameters: ``bag_path`` (the bag directory; '' = ``vla_biped_<date>_<time>`` in
 directory; it must not exist), ``compression`` (zstd | lz4 | none, per chunk),
 ``chunk_size`` [bytes], ``flush_interval_s`` (simulated seconds after which a chunk is
 ended even if not full: the most a SIGKILL loses; 0 = only by size), ``topics`` (default:
-every topic of the table).  The bag is finished by :meth:`close` (on destroy, so on
+every topic of the table; on rclpy every topic is subscribed all the same and the others
+dropped, so that the plant's start handshake, which waits for the recorder on each of its
+topics, is complete).  The bag is finished by :meth:`close` (on destroy, so on
 Ctrl-C / SIGTERM under ``run_node``, after :meth:`drain` has taken what is still in flight).
 """
 
@@ -151,14 +153,14 @@ class RecorderNode(NodeBase):
         self._run_end = None
         #: (rclpy subscription, callback) of every raw subscription, for :meth:`take_waiting`
         self._raw_subs: List[tuple] = []
-        # the time marks are taken even where ``topics`` leaves them out (not written then)
-        subscribed = {n: ty for n, (ty, _) in self.topics.items()
-                      if not (self.derive is not None and n in DERIVED)}
-        for n in T.TIME_MARK_TOPICS:
-            subscribed.setdefault(n, T.topic(n).type)
+        # every topic of the table is subscribed, also those ``topics`` leaves out (taken and
+        # dropped; the time marks are still used): the plant's start handshake waits for the
+        # recorder on each of its topics, and cannot know which this one records
+        subscribed = {t.name: t.type for t in T.TOPICS
+                      if not (self.derive is not None and t.name in DERIVED)}
         self._hot_subs = []
         for n, type_name in subscribed.items():
-            cb = self._raw_callback(n)
+            cb = self._raw_callback(n) if (n in self.topics or n in T.TIME_MARK_TOPICS) else _drop
             sub = self.create_subscription(type_name, n, cb, RECORD_QOS, raw=True)
             self._raw_subs.append((sub._sub, cb))
             if n in HOT_TOPICS:     # taken at every pass (the others every 8th)
@@ -365,6 +367,10 @@ class RecorderNode(NodeBase):
     def destroy_node(self):
         self.close()
         super().destroy_node()
+
+
+def _drop(data, info):
+    pass
 
 
 def parse_urdf_joints(urdf: str):
