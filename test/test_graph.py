@@ -385,8 +385,8 @@ SCRIPT = textwrap.dedent('''
     hold = sys.argv[2] == 'hold'
 
     class Marked(PlantNode):
-        def _publish_state(self, final=None):
-            super()._publish_state(final)
+        def publish_state(self, final=None):
+            super().publish_state(final)
             if self.t_ns == 40_000_000:
                 print('RUNNING', flush=True)
             if hold and self.t_ns == 100_000_000:

@@ -7,7 +7,7 @@ afterwards: it builds the graph's embedded context with the real ``robot_state_p
 stand-in, ``vision`` (ideal), ``plant`` and ``recorder`` nodes from the same params file,
 and in place of the plant's live :class:`~biped_sim.plant.Plant` hands the plant node a
 :class:`TracedPlant` -- the loop's state at t_k, read from its log and trace -- so that the
-plant node's own publishing code (``PlantNode._publish_state``, ``_on_exchange``) sends the
+plant node's own publishing code (``PlantNode.publish_state``, ``publish_exchange_state``) sends the
 messages of every state; the controller's command of each period is the loop's torque in
 ``/joint_states`` order, as the controller node sends it.  The vision node and
 robot_state_publisher answer them as in the graph, and the recorder taps them at the same
@@ -90,7 +90,7 @@ class _Mode:
 
 
 class _Snapshot:
-    """What the plant node's ``_on_exchange`` reads of the plant before a re-rooting."""
+    """What the plant node's ``publish_exchange_state`` reads of the plant before a re-rooting."""
 
     def __init__(self, model, ex):
         self.root, self.tree = ex.root, model.tree(ex.root)
@@ -298,11 +298,11 @@ class _Writer:
         view.at(k)
         if self.side is None:
             self.side = view.root.side
-        plant._applied = self.cmd
-        plant._side_at_step = self.side
-        plant._publish_state(final)
+        # the period that ended at t_k: its command and support side
+        plant.held(applied=self.cmd, command=self.cmd, side_at_step=self.side)
+        plant.publish_state(final)
         if final is None and (view.periods is None or k < view.periods):
-            info = plant._info(view.tree)
+            info = plant.tree_info(view.tree)
             self.cmd = cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
             self.side = view.root.side
             self.cmd_pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
@@ -310,17 +310,14 @@ class _Writer:
             while self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns:
                 x = ex[self.n_ex]
                 self.n_ex += 1
-                plant._cmd = cmd
-                plant._on_exchange(_Snapshot(view.model, x), x.t_ns)
+                plant.held(applied=self.cmd, command=cmd, side_at_step=self.side)
+                plant.publish_exchange_state(_Snapshot(view.model, x), x.t_ns)
         self.ctx.spin_until_idle()
 
     def end(self, reason: Optional[str]):
         """After the last state: an interrupted run (``reason`` None) ends as PlantNode.end_run."""
         if reason is None:
-            plant = self.plant
-            plant._publish_clock(self.view.t_ns)
-            plant._publish_run_end('interrupted')
-            plant._publish_energy()
+            self.plant.publish_end('interrupted')
             self.ctx.spin_until_idle()
         left = len(self.view._tr.exchanges) - self.n_ex
         if left:

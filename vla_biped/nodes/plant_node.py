@@ -216,7 +216,7 @@ class PlantNode(NodeBase):
                                                      cmd.qos)
 
         pl = self.plant = Plant(self.model)
-        pl.on_exchange = self._on_exchange
+        pl.on_exchange = self.publish_exchange_state
         cap = self.duration_ns // self.dt_ns + 2
         self.log = np.zeros((cap, L_LEN))
         self._log_n = np.zeros(1, dtype=np.int64)
@@ -303,7 +303,7 @@ class PlantNode(NodeBase):
             self.wire.diagnostic(level, kind, message, DIAG_HW, vals))
 
     # ------------------------------------------------------------------ publishing
-    def _publish_state(self, final: Optional[str] = None):
+    def publish_state(self, final: Optional[str] = None):
         """The messages of the state at t_k, in the order of topics.CLOCK_RULE: ``/clock``
         (when due, or when an event or on-change message precedes the state), the events,
         footsteps, support side and gait mode (the controller reads them before the state),
@@ -434,8 +434,10 @@ class PlantNode(NodeBase):
         self._event(level, 'run_end', reason, pl.t_ns, pl.root.side, steps=pl.steps,
                     sim_time_s=repr(pl.t_ns * 1e-9), command_timeouts=self.command_timeouts)
 
-    def _on_exchange(self, plant: Plant, t_ns: int):
-        """Before a re-rooting: the state the controller restarts its reference slide from."""
+    def publish_exchange_state(self, plant: Plant, t_ns: int):
+        """Before a re-rooting at ``t_ns``: the state of ``plant`` (a Plant, or what has its
+        ``root``, ``tree``, ``q``, ``qd``, ``W_p_root``) the controller restarts its
+        reference slide from, with the command applied over the period."""
         info = self._info(plant.tree)
         q, qd, W = plant.q, plant.qd, plant.W_p_root
         pos = np.concatenate((info.sgn * q[info.perm], (W[0], W[1], W[2], q[0], q[1])))
@@ -453,7 +455,7 @@ class PlantNode(NodeBase):
         self.started = True
         self._start_wall = time.monotonic()
         final = 'duration' if self.duration_ns < self.dt_ns else None
-        self._publish_state(final)
+        self.publish_state(final)
         if final:
             self._finish(final)
         else:
@@ -488,7 +490,7 @@ class PlantNode(NodeBase):
             final = 'simulator_failure' if pl.fallen.simulator else 'fall'
         elif pl.t_ns + self.dt_ns > self.duration_ns:
             final = 'duration'
-        self._publish_state(final)
+        self.publish_state(final)
         if final:
             self._finish(final)
 
@@ -516,10 +518,26 @@ class PlantNode(NodeBase):
         """End the run now (Ctrl-C, controller lost): report it and publish the final energy."""
         if self.finished:
             return
-        self._publish_clock(self.plant.t_ns)     # the end of the run is on /clock
+        self.publish_end(reason)
+        self._finish(reason)
+
+    def publish_end(self, reason: str):
+        """What an ended run sends at the state reached: the end on /clock, the ``run_end``
+        status, the final /energy."""
+        self._publish_clock(self.plant.t_ns)
         self._publish_run_end(reason)
         self._publish_energy()
-        self._finish(reason)
+
+    def held(self, *, applied: np.ndarray, command: np.ndarray, side_at_step: str):
+        """Set what the next published state says of the period that ended at it -- the
+        ``applied`` command (anatomical, 16) and the support side during it -- and the held
+        ``command`` an exchange state carries.  :meth:`_step_once` keeps them itself; a
+        replay of a run (``vla_biped.nodes.loop_bag``) sets them per period."""
+        self._applied, self._cmd, self._side_at_step = applied, command, side_at_step
+
+    def tree_info(self, tree) -> TreeInfo:
+        """The index maps (:class:`TreeInfo`) of a support-rooted tree of this model."""
+        return self._info(tree)
 
     def _on_command_cdr(self, cdr: bytes):
         if self.finished or not self.waiting:
