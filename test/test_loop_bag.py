@@ -180,6 +180,10 @@ def test_biped_walk_writes_the_loop_bag_and_analyze_reads_it(tmp_path, capsys):
     a = json.loads((tmp_path / 'an' / 'summary.json').read_text())
     for k in ('steps', 'input_energy_j', 'forward_progress_m', 'simulated_time_s', 'fell'):
         assert a[k] == s[k], k
+    # --graph: the node graph itself, the same bag
+    assert main(['walk', '--case', '4', '--duration', '0.3', '--no-plots', '--graph', '--out', str(tmp_path / 'g')]) == 0
+    capsys.readouterr()
+    assert differences(read_topics(tmp_path / 'g' / 'bag'), read_topics(out / 'bag'), T.TOPIC_BY_NAME) == []
     assert main(['walk', '--no-bag', '--graph', '--out', str(tmp_path / 'x')]) == 2
     assert '--graph records a bag' in capsys.readouterr().err
 
