@@ -156,10 +156,14 @@ def dds_bench(quick: bool = False) -> dict:
     ping = pingpong_real_time_factor(rounds)
     ping_st = pingpong_real_time_factor(rounds, events=False)
     graph = graph_real_time_factor(dur)
+    # the same graph without the recorder: what recording every topic costs the lockstep
+    bare = graph_real_time_factor(dur, record=False)
     return {'dds_pingpong_real_time_factor': round(ping, 4),
             'dds_pingpong_single_threaded_real_time_factor': round(ping_st, 4),
             'dds_graph_real_time_factor': round(graph, 4),
             'dds_graph_over_pingpong': round(graph / ping, 3) if ping > 0 else None,
+            'dds_graph_no_recorder_real_time_factor': round(bare, 4),
+            'dds_graph_no_recorder_over_pingpong': round(bare / ping, 3) if ping > 0 else None,
             'dds_graph_duration_s': dur, 'dds_pingpong_rounds': rounds}
 
 
