@@ -308,8 +308,8 @@ def markdown() -> str:
            'vla_biped <node>`, `ros2 launch vla_biped walk.launch.py`) and in one process on '
            'the embedded lockstep runtime (`biped walk --graph`, `vla_biped.nodes.graph.run_graph`), '
            'which writes the same bag (topics, types, log times, decoded messages); `biped walk` '
-           'writes that bag too, after the compiled loop, by driving the plant node\'s publishing '
-           'over the loop\'s trace (`vla_biped.nodes.loop_bag`). All stamps '
+           'writes that bag too, from the compiled loop (as it runs), by driving the plant node\'s '
+           'publishing over the loop\'s trace (`vla_biped.nodes.loop_bag`). All stamps '
            'and bag log times are simulated time in integer ns. Rates assume the paper\'s '
            'sampling time T = 0.2 ms (5 kHz); decimations are plant parameters '
            '(config/params.yaml).', '',
