@@ -158,9 +158,13 @@ def test_bad_uses_are_clear_errors(model, tmp_path):
     res = ClosedLoop(model, params, duration_ns=1_000_000).run()
     with pytest.raises(RosRuntimeError, match='trace=True'):
         write_loop_bag(res, params=params, bag_path=tmp_path / 'a', duration_s=0.001)
+    good = ClosedLoop(model, params, duration_ns=1_000_000, trace=True, book_every=book_every()).run()
+    write_loop_bag(good, params=params, bag_path=tmp_path / 'b', duration_s=0.001)
     traced = ClosedLoop(model, params, duration_ns=1_000_000, trace=True, book_every=7).run()
     with pytest.raises(RosRuntimeError, match='energy_decimation is 500'):
         write_loop_bag(traced, params=params, bag_path=tmp_path / 'b', duration_s=0.001)
+    # the refused run left the previous bag as it was
+    assert (tmp_path / 'b' / 'metadata.yaml').exists() and len(read_topics(tmp_path / 'b')['/joint_states']) == 6
     with pytest.raises(ValueError, match='ideal vision'):
         ClosedLoop(model, params, duration_ns=1_000_000, trace=True, vision=VisionSettings(mode='camera'))
     with pytest.raises(ValueError, match='book_every'):

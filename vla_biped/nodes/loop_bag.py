@@ -258,7 +258,7 @@ class _Writer:
                  params_file=None, ros_args: Optional[List[str]] = None):
         model = view.model
         self.view = view
-        self.path = _prepare_bag_dir(Path(bag_path))
+        self.path = Path(bag_path)
         self.ctx = ctx = graph_context(params_file, ros_args)
         self.rec = None
         try:
@@ -279,6 +279,8 @@ class _Writer:
             if plant.energy_dec != view._tr.book_every:
                 raise RosRuntimeError(f'write_loop_bag: energy_decimation is {plant.energy_dec}, the loop kept '
                                       f'the books every {view._tr.book_every} periods')
+            # last: a bad parameter of another node leaves a previous bag as it was
+            _prepare_bag_dir(self.path)
             self.rec = RecorderNode(context=ctx, parameter_overrides={'bag_path': str(self.path)},
                                     custom_data=bag_custom_data(model, params, case=case, duration_s=duration_s))
         except BaseException:
