@@ -122,6 +122,11 @@ def release_ns(t_c: int, *, latency_ns: int, dt_ns: int) -> int:
     return -(-(int(t_c) + int(latency_ns)) // dt_ns) * dt_ns
 
 
+def frame_period_ns(frame_rate_hz: float, *, dt_ns: int) -> int:
+    """The camera's frame period [ns] on the period grid (``dt_ns``)."""
+    return int(round(1e9 / frame_rate_hz / dt_ns)) * dt_ns
+
+
 class SimulatedVision:
     """The camera + estimator of a walk on the simulation clock (see the module doc)."""
 
@@ -130,7 +135,7 @@ class SimulatedVision:
         if not settings.camera:
             raise VisionConfigError("vision.mode", "SimulatedVision needs mode 'camera'", settings.mode)
         self.dt_ns = int(dt_ns)
-        self.frame_ns = int(round(1e9 / settings.frame_rate_hz / self.dt_ns)) * self.dt_ns
+        self.frame_ns = frame_period_ns(settings.frame_rate_hz, dt_ns=self.dt_ns)
         rig, target = target_setup(settings.target)
         self.est = HeadPoseEstimator(rig=rig, target=target, frame_rate_hz=settings.frame_rate_hz,
                                      latency_s=settings.latency_s, pixel_noise_px=settings.pixel_noise_px,

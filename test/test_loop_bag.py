@@ -63,17 +63,11 @@ def test_the_loop_bag_is_the_graph_bag_message_for_message(walk):
 
 def test_a_bag_written_while_the_loop_runs_is_the_same_bag(model, walk, tmp_path):
     """BagFollower (what biped walk uses): the bag written by a thread following the run."""
-    from vla_biped.nodes.loop_bag import BagFollower
+    from vla_biped.nodes.loop_bag import walk_with_bag
 
     gs, gbag = walk[0], walk[1]
-    params = control_params(model.config, case=4)
-    holder = {}
-
-    def follow(loop):
-        holder['f'] = BagFollower(loop, params=params, bag_path=tmp_path / 'bag', case=4, duration_s=2.0).start()
-    s, res = run_walk(WalkSpec(case=4, duration_s=2.0), cfg=model.config, trace=True, book_every=book_every(),
-                      on_loop=follow)
-    lb = holder['f'].finish(res)
+    s, res, follower = walk_with_bag(WalkSpec(case=4, duration_s=2.0), cfg=model.config, bag_path=tmp_path / 'bag')
+    lb = follower.finish(res)
     assert lb.cut_at_ns is None
     assert differences(read_topics(gbag), read_topics(lb.path), T.TOPIC_BY_NAME) == []
     assert _metadata(gbag) == _metadata(lb.path)

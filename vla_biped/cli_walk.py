@@ -18,7 +18,6 @@ from biped_sim.config import load_model
 from biped_vision.errors import VisionConfigError
 from biped_vision.simulated import POLICIES, TARGETS, VisionSettings
 
-from biped_control.params import control_params
 from biped_control.walk import WalkSpec, _StopFlag, one_line, progress_printer, run_walk, write_outputs
 
 TABLE_COLUMNS = (("case", "case"), ("kpz", "Kp_z"), ("d", "D"), ("steps", "steps"),
@@ -171,38 +170,24 @@ def cmd_walk(args) -> int:
         else:
             # the compiled loop, and the messages the node graph would have sent, written by a
             # thread that follows it (vla_biped.nodes.loop_bag)
-            from vla_biped.nodes.loop_bag import BagFollower, book_every
+            from vla_biped.nodes.loop_bag import walk_with_bag
             bag = out / "bag"
-            params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
-            holder = {}
-
-            def follow(loop):
-                holder["f"] = BagFollower(loop, params=params, bag_path=bag, case=spec.case,
-                                          duration_s=spec.duration_s).start()
-
             t0 = time.perf_counter()
-            res = None
+            summary, res, follower = walk_with_bag(spec, cfg=cfg, bag_path=bag,
+                                                   progress=progress_printer(spec.duration_s),
+                                                   stop_requested=lambda: flag.stop)
+            if sys.stderr.isatty():
+                print(file=sys.stderr)
+            # what is left of the bag is written now (a Ctrl-C cuts it there; the report is
+            # still written)
+            follower.progress = _bag_progress(res.plant.t_ns * 1e-9)
+            flag.stop = False
+            flag.on_stop = follower.cut
             try:
-                summary, res = run_walk(spec, cfg=cfg, progress=progress_printer(spec.duration_s),
-                                        stop_requested=lambda: flag.stop, trace=True, book_every=book_every(),
-                                        on_loop=follow)
-                if sys.stderr.isatty():
-                    print(file=sys.stderr)
-                follower = holder["f"]
-                # what is left of the bag is written now (a Ctrl-C cuts it there; the report is
-                # still written)
-                follower.progress = _bag_progress(res.plant.t_ns * 1e-9)
-                flag.stop = False
-                flag.on_stop = follower.cut
                 lb = follower.finish(res)
-            except BaseException:
-                f = holder.get("f")
-                if f is not None:          # the bag as far as it got, finished
-                    f.cut()
-                    try:
-                        f.finish(res)
-                    except BaseException:
-                        pass
+            except KeyboardInterrupt:      # a second Ctrl-C: the bag as far as it got
+                follower.cut()
+                follower.finish(res)
                 raise
             counts = lb.message_counts
             print(f"bag: {sum(counts.values())} messages on {len(counts)} topics, {time.perf_counter() - t0:.1f} s "

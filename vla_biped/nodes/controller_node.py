@@ -308,9 +308,9 @@ class ControllerNode(NodeBase):
             if msg.message != 'camera':
                 self._vision_schedule = IDEAL
             else:
-                from biped_vision.simulated import release_ns
+                from biped_vision.simulated import frame_period_ns, release_ns
 
-                frame_ns = int(round(1e9 / float(vals['frame_rate_hz']) / self.dt_ns)) * self.dt_ns
+                frame_ns = frame_period_ns(float(vals['frame_rate_hz']), dt_ns=self.dt_ns)
                 first = release_ns(0, latency_ns=int(round(float(vals['latency_s']) * 1e9)),
                                    dt_ns=self.dt_ns)
                 self._vision_schedule = (frame_ns, first)

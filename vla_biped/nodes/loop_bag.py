@@ -56,7 +56,7 @@ from vla_biped.ros.runtime import NodeBase
 from . import topics as T
 from .controller_node import _CMD_DIMS
 from .graph import RobotStatePublisher, _prepare_bag_dir, bag_custom_data, graph_context
-from .plant_node import PlantNode
+from .plant_node import PlantNode, fall_end
 from .recorder_node import RecorderNode
 from .vision_node import VisionNode
 from .wire import Wire
@@ -234,9 +234,9 @@ def _final_code(pl) -> int:
 
 def _end_reason(res: LoopResult) -> Optional[str]:
     """The plant node's final reason for the last state, or None (interrupted: end_run)."""
-    pl = res.plant
-    if pl.fallen is not None:
-        return 'simulator_failure' if pl.fallen.simulator else 'fall'
+    end = fall_end(res.plant)
+    if end is not None:
+        return end
     return None if res.interrupted else 'duration'
 
 
@@ -345,24 +345,10 @@ def write_loop_bag(res: LoopResult, *, params: ControlParams, bag_path, case=Non
     ``stop_requested()`` (asked every 1000 states) returning True cuts the bag at the state
     reached (finished and readable, without the run's end: ``LoopBag.cut_at_ns``).
     :class:`BagFollower` writes the same bag while the run goes on."""
-    view = TracedPlant.of(res)
-    w = _Writer(view, params=params, bag_path=bag_path, case=case, duration_s=duration_s,
-                params_file=params_file, ros_args=ros_args)
-    cut = None
-    try:
-        final = _end_reason(res)
-        for k in range(view.periods + 1):
-            if stop_requested is not None and k % 1000 == 0 and k and stop_requested():
-                cut = (k - 1) * view.dt_ns
-                break
-            w.state(k, final if k == view.periods else None)
-            if progress is not None and k % 5000 == 0:
-                progress(view.t_ns)
-        if cut is None:
-            w.end(final)
-    finally:
-        counts = w.close()
-    return LoopBag(path=w.path, message_counts=counts, cut_at_ns=cut)
+    f = BagFollower(None, result=res, params=params, bag_path=bag_path, case=case, duration_s=duration_s,
+                    params_file=params_file, ros_args=ros_args, progress=progress,
+                    stop_requested=stop_requested)
+    return f.finish(res)         # never started: written here
 
 
 class BagFollower:
@@ -372,8 +358,8 @@ class BagFollower:
 
     ``start()`` before ``loop.run()``, then ``finish(result)`` (joins; returns the
     :class:`LoopBag`; re-raises what failed in the thread); ``cut()`` makes the thread stop
-    at the state it is at (Ctrl-C), the bag finished there.  ``progress(t_ns)``: every 5000
-    states written.
+    at the state it is at (Ctrl-C), the bag finished there, as ``stop_requested()`` (asked every
+    1000 states) returning True does.  ``progress(t_ns)``: every 5000 states written.
 
     While it runs, the interpreter's thread switch interval is ``SWITCH_S`` (restored by
     ``finish``): at Python's default 5 ms the loop's thread waits that long for the GIL
@@ -385,22 +371,25 @@ class BagFollower:
 
     def __init__(self, loop, *, params: ControlParams, bag_path, case=None, duration_s: float,
                  params_file=None, ros_args: Optional[List[str]] = None,
-                 progress: Optional[Callable[[int], None]] = None):
+                 progress: Optional[Callable[[int], None]] = None,
+                 stop_requested: Optional[Callable[[], bool]] = None,
+                 result: Optional[LoopResult] = None):
         import threading
 
+        # ``result`` instead of ``loop``: a finished run (write_loop_bag), written by finish()
         self.loop = loop
-        self.view = TracedPlant(loop.plant, loop.log, loop.live_trace, None)
-        self._args = dict(params=params, bag_path=bag_path, case=case, duration_s=duration_s,
-                          params_file=params_file, ros_args=ros_args)
+        self.view = (TracedPlant.of(result) if result is not None
+                     else TracedPlant(loop.plant, loop.log, loop.live_trace, None))
         self.progress = progress
+        self.stop_requested = stop_requested
         self._res: Optional[LoopResult] = None
         self._cut = False
         self._done = threading.Event()
         self._error: Optional[BaseException] = None
         self._bag: Optional[LoopBag] = None
-        self.written_ns = 0
         # the nodes and the bag are made here, so that a bad parameter fails before the run
-        self._writer = _Writer(self.view, **self._args)
+        self._writer = _Writer(self.view, params=params, bag_path=bag_path, case=case, duration_s=duration_s,
+                               params_file=params_file, ros_args=ros_args)
         self._thread = threading.Thread(target=self._run, name='loop-bag', daemon=True)
 
     def start(self) -> 'BagFollower':
@@ -442,8 +431,9 @@ class BagFollower:
         dt = view.dt_ns
         k, cut = 0, None
         try:
+            stop = self.stop_requested
             while True:
-                if self._cut:
+                if self._cut or (stop is not None and k % 1000 == 0 and k and stop()):
                     cut = (k - 1) * dt if k else 0
                     break
                 res = self._res
@@ -458,7 +448,6 @@ class BagFollower:
                 else:
                     self._done.wait(self.POLL_S)
                     continue
-                self.written_ns = k * dt
                 if self.progress is not None and k % 5000 == 0:
                     self.progress(view.t_ns)
                 k += 1
@@ -475,22 +464,43 @@ class BagFollower:
             self._bag = LoopBag(path=w.path, message_counts=counts, cut_at_ns=cut)
 
 
+def walk_with_bag(spec: WalkSpec, *, cfg, bag_path, progress=None, stop_requested=None):
+    """``run_walk`` of ``spec`` traced, with a :class:`BagFollower` writing its bag to
+    ``bag_path`` from the start of the loop: returns (summary, LoopResult, follower), the
+    follower still writing what is left (``follower.finish(res)`` waits for it).  If the run
+    fails, the bag is finished as far as it got, and the error is raised."""
+    params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
+    holder = {}
+
+    def follow(loop):
+        holder['f'] = BagFollower(loop, params=params, bag_path=bag_path, case=spec.case,
+                                  duration_s=spec.duration_s).start()
+    try:
+        summary, res = run_walk(spec, cfg=cfg, progress=progress, stop_requested=stop_requested, trace=True,
+                                book_every=book_every(), on_loop=follow)
+    except BaseException:
+        f = holder.get('f')
+        if f is not None:
+            f.cut()
+            try:
+                f.finish(None)
+            except BaseException:
+                pass
+        raise
+    return summary, res, holder['f']
+
+
 def loop_bag_real_time_factor(model: Model, duration_s: float, *, case: int = 4) -> float:
     """Simulated seconds per wall second of what ``biped walk`` does with its bag: the
     traced compiled loop with a :class:`BagFollower` writing its bag in a temporary folder."""
-    params = control_params(model.config, case=case)
-    holder = {}
     with tempfile.TemporaryDirectory(prefix='vla_biped_bench_') as tmp:
-        def follow(loop):
-            holder['f'] = BagFollower(loop, params=params, bag_path=Path(tmp) / 'bag', case=case,
-                                      duration_s=duration_s).start()
         t0 = time.perf_counter()
-        s, res = run_walk(WalkSpec(case=case, duration_s=duration_s), cfg=model.config, trace=True,
-                          book_every=book_every(), on_loop=follow)
-        holder['f'].finish(res)
+        s, res, follower = walk_with_bag(WalkSpec(case=case, duration_s=duration_s), cfg=model.config,
+                                         bag_path=Path(tmp) / 'bag')
+        follower.finish(res)
         wall = time.perf_counter() - t0
     return s['simulated_time_s'] / wall
 
 
-__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'BagFollower', 'book_every', 'loop_bag_real_time_factor',
+__all__ = ['TracedPlant', 'LoopBag', 'write_loop_bag', 'BagFollower', 'walk_with_bag', 'book_every', 'loop_bag_real_time_factor',
            'DEFAULT_BOOK_EVERY']

@@ -135,6 +135,14 @@ class StateFrames:
         return info, W
 
 
+def fall_end(plant) -> Optional[str]:
+    """The ``run_end`` reason of a plant whose run ended before its duration ('fall', or
+    'simulator_failure' when the simulator failed), or None."""
+    if plant.fallen is None:
+        return None
+    return 'simulator_failure' if plant.fallen.simulator else 'fall'
+
+
 def _positive_int(node, name, default):
     v = node.declare_parameter(name, default).value
     if v < 1:
@@ -485,10 +493,8 @@ class PlantNode(NodeBase):
         self._side_at_step = pl.root.side
         pl.step(tau=tau)
         pl.check_books_if_due()
-        final = None
-        if pl.fallen is not None:
-            final = 'simulator_failure' if pl.fallen.simulator else 'fall'
-        elif pl.t_ns + self.dt_ns > self.duration_ns:
+        final = fall_end(pl)
+        if final is None and pl.t_ns + self.dt_ns > self.duration_ns:
             final = 'duration'
         self.publish_state(final)
         if final:
