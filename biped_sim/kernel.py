@@ -27,13 +27,104 @@ from collections import namedtuple
 
 import numba as nb
 import numpy as np
+from numba.core import types as nbtypes
+from numba.experimental import structref
 
 from .tree import KinematicTree
 
-KTree = namedtuple("KTree", "parent jtype axis p_hat mass com inertia damping gravity")
-Work = namedtuple("Work", "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked")
-
 _JIT = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
+
+
+# ----------------------------------------------------------------------------- kernel records
+
+class _RecordType(nbtypes.StructRef):
+    """numba's type of a :class:`Record` (a literal given for a field is typed as its plain type)."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, nbtypes.unliteral(typ)) for name, typ in fields)
+
+
+class Record(structref.StructRefProxy):
+    """A record of arrays and numbers the kernels take (the tree, a workspace, the contact
+    geometry), made like a namedtuple (``Work(R=..., ...)``, ``_replace``) and read like one
+    in Python: the attributes are those of the namedtuple it was made of, whose arrays are
+    the ones the kernels read and write.
+
+    Why not the namedtuple itself: numba passes a tuple to a compiled call by value, seven
+    words for each array, and the contact step's calls take 30-60 arrays (the tree, the
+    workspaces, the geometry): about 1 us a call, a third of a walk's period.  A structref is
+    one pointer.  Subclasses name their namedtuple (``_tuple``) and a cached compiled
+    constructor (``_new``).
+    """
+
+    _tuple = None       # the namedtuple class of the fields
+    _new = None         # the compiled constructor (numba.njit(cache=True) of ``cls(*args)``)
+
+    def __new__(cls, *args, **fields):
+        return cls._make(cls._tuple(*args, **fields))
+
+    @classmethod
+    def _make(cls, values):
+        rec = cls._new(*values)
+        rec._py = values
+        # plain instance attributes: Python reads them at a namedtuple's speed
+        rec.__dict__.update(zip(values._fields, values))
+        return rec
+
+    def _replace(self, **fields):
+        return self._make(self._py._replace(**fields))
+
+    @property
+    def _fields(self):
+        return self._tuple._fields
+
+    def __repr__(self):
+        return f"{type(self).__name__}({', '.join(self._tuple._fields)})"
+
+
+def _record(cls, typ, fields: str, **kw):
+    """Register ``cls`` (a :class:`Record` subclass) and its numba type ``typ`` (a
+    ``structref.register``-ed :class:`_RecordType` subclass) for the namedtuple fields
+    ``fields``.  The type and the compiled constructor (``cls._new``, set by the caller) are
+    module-level names: numba's cache finds them by name."""
+    cls._tuple = namedtuple(cls.__name__, fields, **kw)
+    structref.define_proxy(cls, typ, list(cls._tuple._fields))
+
+
+class KTree(Record):
+    """The tree's arrays, as :func:`pack` makes them."""
+
+
+class Work(Record):
+    """One kernel caller's scratch arrays (:func:`workspace`)."""
+
+
+@structref.register
+class _KTreeType(_RecordType):
+    pass
+
+
+@structref.register
+class _WorkType(_RecordType):
+    pass
+
+
+_record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity")
+_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked")
+
+
+@nb.njit(cache=True)
+def _new_ktree(*args):
+    return KTree(*args)
+
+
+@nb.njit(cache=True)
+def _new_work(*args):
+    return Work(*args)
+
+
+KTree._new = _new_ktree
+Work._new = _new_work
 
 
 def pack(tree: KinematicTree) -> KTree:

@@ -32,12 +32,11 @@ index  meaning
 
 from __future__ import annotations
 
-from collections import namedtuple
-
 import numba as nb
 import numpy as np
+from numba.experimental import structref
 
-from ..kernel import _JIT
+from ..kernel import _JIT, Record, _RecordType, _record
 
 AIR, STICK, SLIP = 0, 1, 2
 (M_Y1, M_Q1, M_SS, M_CT, M_CH, M_FT, M_FS, M_AP, M_AIRBORNE, M_JUSTLEFT, M_PULL, M_SLIPBLOCK, M_HOLD,
@@ -140,13 +139,44 @@ A_BASE, A_G1END = 32, 33                            # advance(): event floors, e
 A_RWP, A_FCZV, A_FALLP = 34, 35, 36                 # solve._assemble_rows, modes._free_consistent, events._fall_check
 A_ROWS = 37
 
-Geo = namedtuple("Geo", "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
-                        "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
-                        "fall_head_z need_airborne clearance stop_k stop_c rooted integrator sub_tol",
-                 defaults=(False, 0, 0.0))  # the plant always sets these from simulation.*
-CWork = namedtuple("CWork", "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
-                            "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y stats fq fvalid")
+class Geo(Record):
+    """The contact geometry and settings of one tree (``biped_sim.plant.make_geo``)."""
 
+
+class CWork(Record):
+    """The contact step's scratch arrays (:func:`cworkspace`)."""
+
+
+@structref.register
+class _GeoType(_RecordType):
+    pass
+
+
+@structref.register
+class _CWorkType(_RecordType):
+    pass
+
+
+_record(Geo, _GeoType, "foot_body sup_body pts_free pts_sup foot_len pivot_is_toe mu_s mu_k alpha "
+             "n_stops stop_idx stop_lim stop_sign check_body check_off head_body head_off "
+             "fall_head_z need_airborne clearance stop_k stop_c rooted integrator sub_tol",
+        defaults=(False, 0, 0.0))  # the plant always sets these from simulation.*
+_record(CWork, _CWorkType, "WR Wp J Jd G X A rhsA sol phi rows_kind rows_pt qdd forces W_vpt "
+               "gcache dcache gq gqd gmode gvalid adv advi vis visn S Y stats fq fvalid")
+
+
+@nb.njit(cache=True)
+def _new_geo(*args):
+    return Geo(*args)
+
+
+@nb.njit(cache=True)
+def _new_cwork(*args):
+    return CWork(*args)
+
+
+Geo._new = _new_geo
+CWork._new = _new_cwork
 
 def cworkspace(n: int) -> CWork:
     z = np.zeros

@@ -4,7 +4,9 @@
 contact geometry (``KTree``, ``Geo``: constant between re-rootings), the hybrid state ``hs``
 (advanced in place), the torques and the step length, and the scratch ``sc`` (overwritten;
 its outputs read after the call).  Both are namedtuples of arrays, which numba takes as
-njit arguments (like ``KTree`` and ``Geo``); a field added here is added for every caller.
+njit arguments; the big records inside and beside them (``KTree``, ``Geo``, the workspaces
+``Work`` and ``CWork``) are :class:`biped_sim.kernel.Record` structrefs, passed to a compiled
+call as one pointer each.  A field added here is added for every caller.
 All arrays are in the order of the current tree (root = the support foot, see
 :mod:`biped_sim.tree`): coordinate 0 is the support's slip y1, 1 its pivot q1.
 
@@ -60,8 +62,8 @@ class Scratch(NamedTuple):
     forces_out (F_LEN,) float64    the contact forces at the start of the call's last
                interval, slots ``F_*`` [N, W] (ground on the robot)
     """
-    ws: tuple
-    cw: tuple
+    ws: object      # biped_sim.kernel.Work
+    cw: object      # biped_sim.contact.layout.CWork
     free_buf: np.ndarray
     ev: np.ndarray
     evn: np.ndarray
