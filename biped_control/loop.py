@@ -19,11 +19,12 @@ from typing import NamedTuple
 
 import numba as nb
 import numpy as np
+from numba.experimental import structref
 
 from biped_sim import contact as C
 from biped_sim.contact import world_frames
 from biped_sim.frames import matrix_from_quat, point_world, quat_from_matrix
-from biped_sim.kernel import _JIT, _joint_transforms
+from biped_sim.kernel import _JIT, Record, _RecordType, _joint_transforms, _record
 from biped_sim.log import L_LEN, log_step
 from biped_sim.model import Model
 from biped_sim.plant import Plant
@@ -55,14 +56,31 @@ class VisionInputs(NamedTuple):
     qc: np.ndarray              # (n,) scratch: the controller's coordinates (camera)
 
 
-class ControlFrames(NamedTuple):
+class ControlFrames(Record):
     """The controller's scratch (ControllerCore): its kinematics workspace and the world
     frames of its coordinates (camera vision), one row.  Its own, so that the plant's frames
-    (``biped_sim.contact.frames_at``) are only ever written by the plant."""
-    ws: tuple                   # the controller's kernel workspace (joint transforms)
+    (``biped_sim.contact.frames_at``) are only ever written by the plant.  A kernel record
+    (it holds one: see :class:`biped_sim.kernel.Record`)."""
+    ws: object                  # the controller's kernel workspace (joint transforms)
     WR: np.ndarray              # (n, 3, 3) body rotations in the world frame
     Wp: np.ndarray              # (n, 3) [m] body origins relative to the root
     row: np.ndarray             # (n,) scratch row
+
+
+@structref.register
+class _ControlFramesType(_RecordType):
+    pass
+
+
+_record(ControlFrames, _ControlFramesType, "ws WR Wp row")
+
+
+@nb.njit(cache=True)
+def _new_control_frames(*args):
+    return ControlFrames(*args)
+
+
+ControlFrames._new = _new_control_frames
 
 
 class ChunkOutputs(NamedTuple):

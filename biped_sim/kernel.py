@@ -53,11 +53,14 @@ class Record(structref.StructRefProxy):
     Why not the namedtuple itself: numba passes a tuple to a compiled call by value, seven
     words for each array, and the contact step's calls take 30-60 arrays (the tree, the
     workspaces, the geometry): about 1 us a call, a third of a walk's period.  A structref is
-    one pointer.  Subclasses name their namedtuple (``_tuple``) and a cached compiled
+    one pointer.  A namedtuple that holds a record must be a record too: numba's dispatcher
+    types a tuple of arrays in C, but one holding a structref in Python, element by element
+    (about 120 us a call from Python).  Subclasses name their namedtuple (``_tuple``) and a cached compiled
     constructor (``_new``).
     """
 
     _tuple = None       # the namedtuple class of the fields
+    _fields = ()        # its field names
     _new = None         # the compiled constructor (numba.njit(cache=True) of ``cls(*args)``)
 
     def __new__(cls, *args, **fields):
@@ -74,10 +77,6 @@ class Record(structref.StructRefProxy):
     def _replace(self, **fields):
         return self._make(self._py._replace(**fields))
 
-    @property
-    def _fields(self):
-        return self._tuple._fields
-
     def __repr__(self):
         return f"{type(self).__name__}({', '.join(self._tuple._fields)})"
 
@@ -88,7 +87,8 @@ def _record(cls, typ, fields: str, **kw):
     ``fields``.  The type and the compiled constructor (``cls._new``, set by the caller) are
     module-level names: numba's cache finds them by name."""
     cls._tuple = namedtuple(cls.__name__, fields, **kw)
-    structref.define_proxy(cls, typ, list(cls._tuple._fields))
+    cls._fields = cls._tuple._fields
+    structref.define_proxy(cls, typ, list(cls._fields))
 
 
 class KTree(Record):

@@ -3,10 +3,9 @@
 :func:`biped_sim.contact.advance` takes ``(kt, geo, hs, tau, dt, sc)``: the tree and the
 contact geometry (``KTree``, ``Geo``: constant between re-rootings), the hybrid state ``hs``
 (advanced in place), the torques and the step length, and the scratch ``sc`` (overwritten;
-its outputs read after the call).  Both are namedtuples of arrays, which numba takes as
-njit arguments; the big records inside and beside them (``KTree``, ``Geo``, the workspaces
-``Work`` and ``CWork``) are :class:`biped_sim.kernel.Record` structrefs, passed to a compiled
-call as one pointer each.  A field added here is added for every caller.
+its outputs read after the call).  ``hs`` is a namedtuple of arrays; ``sc``, like ``KTree``,
+``Geo`` and the workspaces ``Work`` and ``CWork`` it holds, is a :class:`biped_sim.kernel.Record`
+(a numba structref, passed to a compiled call as one pointer).  A field added here is added for every caller.
 All arrays are in the order of the current tree (root = the support foot, see
 :mod:`biped_sim.tree`): coordinate 0 is the support's slip y1, 1 its pivot q1.
 
@@ -18,9 +17,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
+from numba.experimental import structref
 
-from ..kernel import workspace
+from ..kernel import Record, _RecordType, _record, workspace
 from .layout import (EVBUF, F_LEN, M_AIRBORNE, M_AP, M_CH, M_CT, M_FS, M_FT, M_HOLD,
                      M_JUSTLEFT, M_PULL, M_Q1, M_SLIPBLOCK, M_SS, M_STOP, M_Y1, SLIP,
                      cworkspace)
@@ -48,7 +49,7 @@ class HybridState(NamedTuple):
     books: np.ndarray
 
 
-class Scratch(NamedTuple):
+class Scratch(Record):
     """What one step overwrites: work arrays, and the outputs of the last call.
 
     ws         the dynamics workspace (``kernel.workspace(n)``: joint transforms, mass
@@ -62,12 +63,22 @@ class Scratch(NamedTuple):
     forces_out (F_LEN,) float64    the contact forces at the start of the call's last
                interval, slots ``F_*`` [N, W] (ground on the robot)
     """
-    ws: object      # biped_sim.kernel.Work
-    cw: object      # biped_sim.contact.layout.CWork
-    free_buf: np.ndarray
-    ev: np.ndarray
-    evn: np.ndarray
-    forces_out: np.ndarray
+
+
+@structref.register
+class _ScratchType(_RecordType):
+    pass
+
+
+_record(Scratch, _ScratchType, "ws cw free_buf ev evn forces_out")
+
+
+@nb.njit(cache=True)
+def _new_scratch(*args):
+    return Scratch(*args)
+
+
+Scratch._new = _new_scratch
 
 
 def scratch(n: int) -> Scratch:
