@@ -271,6 +271,10 @@ class ClosedLoop:
             feedback = ControllerCore.initial_feedback(policy=vision.policy, q=pl.q, W_p_root=pl.W_p_root)
             self._next_vision = 0
         self.core = ControllerCore(params, n=pl.tree.n, feedback=feedback)
+        core = self.core
+        # made once: a record costs about 0.2 ms to make (its compiled constructor is typed
+        # in Python), and the core's arrays are never replaced
+        self._fr = ControlFrames(ws=core.ws, WR=core.WR, Wp=core.Wp, row=core.row)
         self._root = pl.root
         self._refresh_tree()
         self.core.start(pl.kt, pl.q, pl.W_p_root, ref_off=self.ref_off)
@@ -416,7 +420,7 @@ class ClosedLoop:
                                    head_body=np.int64(self.head_body), head_off=self.head_off, ref_off=self.ref_off,
                                    support_right=pl.root.side == "right")
                 vi = VisionInputs(vmode=core.vmode, vW=core.vW, vc=core.vc, qc=core.qc)
-                fr = ControlFrames(ws=core.ws, WR=core.WR, Wp=core.Wp, row=core.row)
+                fr = self._fr
                 out = ChunkOutputs(ev_all=self._ev_all, ev_all_n=self._ev_all_n, log=self.log, log_n=self._log_n,
                                    tau=core.tau, tr=self._tr)
                 row0, base = int(self._log_n[0]), len(pl.events)

@@ -320,3 +320,12 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
 
     s = summary_of(replay(tmp_path / 'bag', model))
     assert s['simulated_time_s'] == pytest.approx(t_end * 1e-9, abs=1e-12)
+
+
+def test_listened_pingpong_baseline_delivers_every_message():
+    """The bench's baseline of a recorded lockstep (a third process reading both topics):
+    it runs, and its listener took every message of both directions (else it raises)."""
+    from vla_biped.nodes.dds_bench import pingpong_real_time_factor
+
+    rtf = pingpong_real_time_factor(200, env=dds_env(), listener=True)
+    assert np.isfinite(rtf) and rtf > 0

@@ -59,10 +59,39 @@ def _pong(rounds: int, events: bool = True) -> int:
     return 0
 
 
+def _listen(messages: int) -> int:
+    """The listener process: a third reader of both ping-pong topics that only takes
+    (what a recorder adds to the lockstep's publishes at the least), until ``messages``."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    rclpy.init()
+    node = rclpy.create_node('bench_listen')
+    n = [0]
+
+    def count(msg):
+        n[0] += 1
+
+    # deep enough that nothing is dropped while this process waits for a core
+    node.create_subscription(JointState, '/bench/state', count, 1000)
+    node.create_subscription(Float64MultiArray, '/bench/command', count, 1000)
+    ex = make_executor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok() and n[0] < messages:
+            ex.spin_once(timeout_sec=1.0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
-                              events: bool = True) -> float:
+                              events: bool = True, listener: bool = False) -> float:
     """Simulated seconds per wall second of the bare JointState/Float64MultiArray lockstep
-    (``events``: with the nodes' executor, else rclpy's SingleThreadedExecutor)."""
+    (``events``: with the nodes' executor, else rclpy's SingleThreadedExecutor;
+    ``listener``: with a third process reading both topics, as a recorder does)."""
     import array
 
     import rclpy
@@ -76,6 +105,11 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
     pong = subprocess.Popen([sys.executable, '-m', 'vla_biped.nodes.dds_bench', 'pong',
                              str(rounds + warm), str(int(events))], env=env,
                             stdin=subprocess.DEVNULL)
+    listen = None
+    if listener:
+        listen = subprocess.Popen([sys.executable, '-m', 'vla_biped.nodes.dds_bench', 'listen',
+                                   str(2 * (rounds + warm))], env=env, stdin=subprocess.DEVNULL)
+    readers = 2 if listener else 1
     os.environ.update({k: v for k, v in env.items() if k.startswith('ROS_')})
     rclpy.init()
     node = rclpy.create_node('bench_ping')
@@ -87,7 +121,8 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
         ex = make_executor(events=events)
         ex.add_node(node)
         t0 = time.monotonic()
-        while pub.get_subscription_count() < 1 or node.count_publishers('/bench/command') < 1:
+        while (pub.get_subscription_count() < readers or node.count_publishers('/bench/command') < 1
+               or node.count_subscribers('/bench/command') < readers):
             ex.spin_once(timeout_sec=0.05)
             if time.monotonic() - t0 > 60:
                 raise RuntimeError('bench pong did not connect within 60 s')
@@ -115,10 +150,18 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        try:
-            pong.wait(10)
-        except subprocess.TimeoutExpired:
-            pong.kill()
+        for p in (pong, listen):
+            if p is None:
+                continue
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    if listen is not None and listen.returncode != 0:
+        # a listener that missed messages did not read what a recorder must
+        raise RuntimeError(f'bench listener did not take all {2 * (rounds + warm)} messages '
+                           f'(exit {listen.returncode})')
     return rounds * PERIOD_S / wall
 
 
@@ -155,19 +198,25 @@ def dds_bench(quick: bool = False) -> dict:
     dur = 0.2 if quick else 1.0
     ping = pingpong_real_time_factor(rounds)
     ping_st = pingpong_real_time_factor(rounds, events=False)
+    # a third process reading both topics: the least recording adds to the lockstep
+    ping_rec = pingpong_real_time_factor(rounds, listener=True)
     graph = graph_real_time_factor(dur)
     # the same graph without the recorder: what recording every topic costs the lockstep
     bare = graph_real_time_factor(dur, record=False)
     return {'dds_pingpong_real_time_factor': round(ping, 4),
             'dds_pingpong_single_threaded_real_time_factor': round(ping_st, 4),
+            'dds_pingpong_listened_real_time_factor': round(ping_rec, 4),
             'dds_graph_real_time_factor': round(graph, 4),
             'dds_graph_over_pingpong': round(graph / ping, 3) if ping > 0 else None,
             'dds_graph_no_recorder_real_time_factor': round(bare, 4),
             'dds_graph_no_recorder_over_pingpong': round(bare / ping, 3) if ping > 0 else None,
+            'dds_graph_over_listened_pingpong': round(graph / ping_rec, 3) if ping_rec > 0 else None,
             'dds_graph_duration_s': dur, 'dds_pingpong_rounds': rounds}
 
 
 if __name__ == '__main__':   # pragma: no cover - the pong process
     if len(sys.argv) == 4 and sys.argv[1] == 'pong':
         raise SystemExit(_pong(int(sys.argv[2]), bool(int(sys.argv[3]))))
-    raise SystemExit('usage: python -m vla_biped.nodes.dds_bench pong ROUNDS EVENTS(0|1)')
+    if len(sys.argv) == 3 and sys.argv[1] == 'listen':
+        raise SystemExit(_listen(int(sys.argv[2])))
+    raise SystemExit('usage: python -m vla_biped.nodes.dds_bench pong ROUNDS EVENTS(0|1) | listen MESSAGES')
