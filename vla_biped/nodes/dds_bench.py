@@ -48,10 +48,18 @@ def _pong(rounds: int, events: bool = True) -> int:
         n[0] += 1
 
     node.create_subscription(JointState, '/bench/state', on_state, 10)
+    return _spin_until(node, n, rounds, events=events)
+
+
+def _spin_until(node, n: list, want: int, *, events: bool = True) -> int:
+    """Spin ``node`` until its counter ``n[0]`` reaches ``want``, then end the process's
+    rclpy (a bench helper process's main)."""
+    import rclpy
+
     ex = make_executor(events=events)
     ex.add_node(node)
     try:
-        while rclpy.ok() and n[0] < rounds:
+        while rclpy.ok() and n[0] < want:
             ex.spin_once(timeout_sec=1.0)
     finally:
         node.destroy_node()
@@ -76,15 +84,7 @@ def _listen(messages: int) -> int:
     # deep enough that nothing is dropped while this process waits for a core
     node.create_subscription(JointState, '/bench/state', count, 1000)
     node.create_subscription(Float64MultiArray, '/bench/command', count, 1000)
-    ex = make_executor()
-    ex.add_node(node)
-    try:
-        while rclpy.ok() and n[0] < messages:
-            ex.spin_once(timeout_sec=1.0)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return _spin_until(node, n, messages)
 
 
 def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
