@@ -225,3 +225,25 @@ def test_ctrl_c_during_biped_walk_finishes_run_report_and_bag(tmp_path):
     ev = b['/gait/events'][-1]
     assert ev[1].name == 'run_end' and ev[1].message == 'interrupted'
     assert ev[0] == b['/joint_states'][-1][0] == round(s['simulated_time_s'] * 1e9)
+
+
+def _raw(bag, topics):
+    from mcap.reader import make_reader
+
+    out = {t: [] for t in topics}
+    for f in sorted(bag.glob('*.mcap')):
+        with open(f, 'rb') as fh:
+            for _, ch, m in make_reader(fh).iter_messages(topics=list(topics), log_time_order=False):
+                out[ch.topic].append((m.log_time, m.publish_time, m.sequence, bytes(m.data)))
+    return out
+
+
+def test_the_state_and_command_are_the_graph_s_byte_for_byte(walk):
+    """Most periods' state and command go to the bag as CDR without the embedded publish
+    (``PlantNode.state_only``): their bytes, times and sequence numbers are the graph's."""
+    gs, gbag, ls, res, lbag, counts = walk
+    topics = ('/joint_states', T.COMMAND_TOPIC)
+    a, b = _raw(gbag, topics), _raw(lbag, topics)
+    for t in topics:
+        assert len(a[t]) == len(b[t]) > 10000 // 2
+        assert a[t] == b[t], t

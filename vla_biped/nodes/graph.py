@@ -106,10 +106,14 @@ class RobotStatePublisher(NodeBase):
         self._pub['/tf_static'].publish(self.wire.tf(
             [(0, j['parent'], j['child'], j['xyz'], (0.0, 0.0, 0.0, 1.0)) for j in self.fixed]))
 
+    def due(self, t_ns: int) -> bool:
+        """Whether a joint state stamped ``t_ns`` is published on ``/tf``."""
+        return t_ns >= self._next_ns
+
     def _on_joint_states(self, msg):
         st = msg.header.stamp
         t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-        if t < self._next_ns:
+        if not self.due(t):
             return
         self._next_ns = (t // self.period_ns + 1) * self.period_ns if self.period_ns else t + 1
         if self._index is None or len(self._index) != len(msg.name):

@@ -59,7 +59,7 @@ from .graph import RobotStatePublisher, _prepare_bag_dir, bag_custom_data, graph
 from .plant_node import PlantNode, fall_end
 from .recorder_node import RecorderNode
 from .vision_node import VisionNode
-from .wire import Wire
+from .wire import Wire, float64_array_cdr
 
 #: what ``energy_decimation`` the loop must keep the books at (the plant node's default)
 DEFAULT_BOOK_EVERY = T.topic('/energy').rate_default
@@ -288,6 +288,8 @@ class _Writer:
             raise
         plant.plant = view
         self.wire = Wire(plant.runtime)
+        self._cdr = {n: self.rec.bag.cdr_writer(n) for n in ('/joint_states', T.COMMAND_TOPIC)
+                     if n in self.rec.topics}
         self.cmd = np.zeros(len(T.JOINT_NAMES))
         self.side = None
         self.n_ex = 0
@@ -302,19 +304,38 @@ class _Writer:
             self.side = view.root.side
         # the period that ended at t_k: its command and support side
         plant.held(applied=self.cmd, command=self.cmd, side_at_step=self.side)
+        ex = view._tr.exchanges
+        more = final is None and (view.periods is None or k < view.periods)
+        if (more and plant.state_only() and not self.rsp.due(view.t_ns)
+                and not (self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns)):
+            # most periods: the state and the command are the only messages, and no node
+            # of the graph but the recorder acts on them; their CDR goes straight to the
+            # bag, the bytes and log time the recorder's tap would write of them
+            t = view.t_ns
+            info = plant.tree_info(view.tree)
+            self._raw('/joint_states', plant.state_cdr(), t)
+            self.cmd = cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
+            self.side = view.root.side
+            self._raw(T.COMMAND_TOPIC, float64_array_cdr(cmd, _CMD_DIMS), t)
+            return
         plant.publish_state(final)
-        if final is None and (view.periods is None or k < view.periods):
+        if more:
             info = plant.tree_info(view.tree)
             self.cmd = cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
             self.side = view.root.side
             self.cmd_pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
-            ex = view._tr.exchanges
             while self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns:
                 x = ex[self.n_ex]
                 self.n_ex += 1
                 plant.held(applied=self.cmd, command=cmd, side_at_step=self.side)
                 plant.publish_exchange_state(_Snapshot(view.model, x), x.t_ns)
         self.ctx.spin_until_idle()
+
+    def _raw(self, topic: str, cdr: bytes, t_ns: int):
+        """A message of the graph written as its CDR at log time ``t_ns`` (if recorded)."""
+        write = self._cdr.get(topic)
+        if write is not None:
+            write(cdr, t_ns)
 
     def end(self, reason: Optional[str]):
         """After the last state: an interrupted run (``reason`` None) ends as PlantNode.end_run."""

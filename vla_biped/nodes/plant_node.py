@@ -363,19 +363,8 @@ class PlantNode(NodeBase):
         if final is not None:
             self._publish_run_end(final)
         info = self._info(pl.tree)
-        q, qd = pl.q, pl.qd
         W = pl.W_p_root
-        nj = self._nj
-        pos = self._pos_buf()
-        vel = self._vel_buf()
-        pos[:nj] = info.sgn * q[info.perm]
-        pos[nj:] = (W[0], W[1], W[2], q[0], q[1])
-        vel[:nj] = info.sgn * qd[info.perm]
-        vel[nj + 3] = qd[0]
-        vel[nj + 4] = qd[1]
-        eff = self._eff_buf()
-        eff[:nj] = self._applied
-        frame = T.frame_of(side, pl.root.pivot)
+        frame, pos, vel, eff = self._state_fields(info)
         if self._raw:     # rclpy: the CDR itself (wire.joint_state_cdr), no message object
             pub['/joint_states'].publish(joint_state_cdr(t, frame, T.STATE_JOINT_NAMES, pos,
                                                          vel, eff))
@@ -399,6 +388,43 @@ class PlantNode(NodeBase):
             head = point_world(WR, Wp, info.head_body, info.head_off, W)
             pub['/head_pose/ground_truth'].publish(
                 w.pose_stamped(t, WORLD, head, quat_from_matrix(WR[info.head_body])))
+
+    def _state_fields(self, info: TreeInfo):
+        """(frame id, position, velocity, effort) of ``/joint_states`` at the current state:
+        the 16 joints (anatomical) and the floating root's 5 virtual joints after them."""
+        pl = self.plant
+        q, qd, W = pl.q, pl.qd, pl.W_p_root
+        nj = self._nj
+        pos = self._pos_buf()
+        vel = self._vel_buf()
+        pos[:nj] = info.sgn * q[info.perm]
+        pos[nj:] = (W[0], W[1], W[2], q[0], q[1])
+        vel[:nj] = info.sgn * qd[info.perm]
+        vel[nj + 3] = qd[0]
+        vel[nj + 4] = qd[1]
+        eff = self._eff_buf()
+        eff[:nj] = self._applied
+        return T.frame_of(pl.root.side, pl.root.pivot), pos, vel, eff
+
+    def state_only(self) -> bool:
+        """Whether :meth:`publish_state` (not final) would now publish ``/joint_states`` and
+        nothing else: no clock, event, footstep, support side, gait mode or decimated topic
+        due.  Asked, with :meth:`state_cdr`, by the loop's bag writer
+        (``vla_biped.nodes.loop_bag``), which takes such a state straight to the bag."""
+        pl = self.plant
+        k = pl.t_ns // self.dt_ns
+        if (self._n_events < len(pl.events) or self._n_footsteps < len(pl.support_positions)
+                or pl.root.side != self._last_side or pl.mode_key() != self._last_mode_key):
+            return False
+        return not (k % self.clock_dec == 0 or k % self.energy_dec == 0 or k % self.gt_dec == 0
+                    or (k % self.tf_dec == 0 and '/tf' in self._pub)
+                    or (k >= 1 and k % self.contact_dec == 0))
+
+    def state_cdr(self) -> bytes:
+        """The CDR of the ``/joint_states`` message :meth:`publish_state` publishes now
+        (the bytes the recorder writes of it: ``wire.ser_joint_state`` of the message)."""
+        frame, pos, vel, eff = self._state_fields(self._info(self.plant.tree))
+        return joint_state_cdr(self.plant.t_ns, frame, T.STATE_JOINT_NAMES, pos, vel, eff)
 
     def _publish_clock(self, t: int):
         if t != self._clock_t:

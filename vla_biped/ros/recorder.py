@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version as _pkg_version
 from io import RawIOBase
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Mapping, NamedTuple, Optional, Tuple, Union
+from typing import Any, Callable, Dict, Iterator, List, Mapping, NamedTuple, Optional, Tuple, Union
 
 from biped_sim.model_text import MODEL_KEY, MODEL_RECORD_KEY
 from vla_biped.ros import RecorderError
@@ -323,6 +323,19 @@ class BagRecorder:
         """End the chunk in progress: everything written so far survives a kill."""
         if not self._closed:
             self._storage.flush()
+
+    def cdr_writer(self, topic: str) -> Callable[[bytes, int], None]:
+        """``fn(cdr, log_time_ns)``: append CDR bytes of ``topic`` (as :meth:`write` does,
+        without its checks per message: ``log_time_ns`` an int of ns, the bag open)."""
+        slot = self._slots.get(topic)
+        if slot is None:
+            raise RecorderError(f'topic {topic} is not recorded in {self.path} '
+                                f'(recorded: {sorted(self.topics)})')
+        append = self._append
+
+        def write(cdr: bytes, log_time_ns: int):
+            append(slot, cdr, log_time_ns)
+        return write
 
     def make_tap(self, serializers: Optional[Mapping[str, Any]] = None):
         """A callback for :meth:`EmbeddedContext.add_tap
