@@ -56,3 +56,4 @@ recorder:
     tf_decimation: 50          # derived /tf: as the plant's tf_decimation
     publish_frequency: 100.0   # derived /tf: as robot_state_publisher's publish_frequency
     metadata: ['vla_biped.source=rclpy']  # rclpy: extra bag custom_data, 'key=value'
+    lockstep_batches: true     # rclpy: /joint_states and the command from the plant's and controller's batches (/vla_biped/batch/...); false: read them directly (another graph's writers)

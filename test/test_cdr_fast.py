@@ -237,3 +237,67 @@ def test_rclpy_cdr_in_and_out_of_the_lockstep():
         JointStateDecoder()(joint_state_cdr(0, 'x', ('a',), [1.0], [1.0], [1.0])[:-8])
     with pytest.raises(CdrError):
         Float64ArrayDecoder()(float64_array_cdr([1.0, 2.0], [('j', 2, 2)])[:-8])
+
+
+def test_lockstep_batches_round_trip_and_decode_as_uint8_multiarray():
+    """The batches of the lockstep's messages for the recorder (wire.batch_cdr): entries
+    back as they went in, the message a std_msgs/UInt8MultiArray any CDR reader decodes,
+    and a cut batch an error."""
+    from vla_biped.nodes.wire import CdrError, batch_cdr, batch_entries
+
+    rng = random.Random(7)
+    entries = [(rng.randrange(10**12), rng.randrange(2**62), bytes(rng.randrange(256) for _ in range(rng.randrange(40))))
+               for _ in range(60)]
+    cdr = batch_cdr(entries)
+    assert batch_entries(cdr) == entries
+    m = M.typestore().deserialize_cdr(cdr, 'std_msgs/msg/UInt8MultiArray')
+    assert m.layout.dim == [] and m.layout.data_offset == 0 and len(m.data) == len(cdr) - 16
+    assert batch_entries(batch_cdr([])) == []
+    with pytest.raises(CdrError):
+        batch_entries(cdr[:-1])
+    with pytest.raises(CdrError):
+        batch_entries(b'\x00\x01\x00\x00' + cdr[4:12])
+
+
+def test_the_recorder_reads_the_lockstep_topics_from_their_batches_only():
+    """The start handshake waits for the recorder on a lockstep topic or on its batch,
+    whichever it reads (recorder:lockstep_batches), and on every other topic."""
+    from vla_biped.nodes import topics as T
+    from vla_biped.nodes.handshake import DEFAULT_WAIT_FOR, expected_readers, pending
+
+    class Info:
+        def __init__(self, name):
+            self.node_name = name
+
+    class Graph:        # what rclpy's graph API answers: subscriptions by topic
+        def __init__(self, subs):
+            self.subs = subs
+
+        def get_subscriptions_info_by_topic(self, topic):
+            return [Info(n) for n in self.subs.get(topic, ())]
+
+    class Pub:
+        def __init__(self, n):
+            self.n = n
+
+        def get_subscription_count(self):
+            return self.n
+
+    js, bjs = '/joint_states', T.batch_topic('/joint_states')
+    assert expected_readers(js, DEFAULT_WAIT_FOR) == ('controller', 'recorder')
+    for name in T.LOCKSTEP_TOPICS:
+        assert expected_readers(T.batch_topic(name), DEFAULT_WAIT_FOR) == ('recorder',)
+    with pytest.raises(KeyError):
+        T.batch_topic('/clock')
+    writers = lambda graph: {t: Pub(len(graph.subs.get(t, ()))) for t in (js, bjs)}
+    # batches (the default): the recorder on the batch only
+    g = Graph({js: ['controller'], bjs: ['recorder']})
+    assert pending(g, writers(g), DEFAULT_WAIT_FOR) == []
+    # lockstep_batches false: on the topic only
+    g = Graph({js: ['controller', 'recorder']})
+    assert pending(g, writers(g), DEFAULT_WAIT_FOR) == []
+    # no recorder yet: waited for on both
+    g = Graph({js: ['controller']})
+    assert len(pending(g, writers(g), DEFAULT_WAIT_FOR)) == 2
+    # without the recorder in wait_for, nothing waits for it
+    assert pending(g, writers(g), ('controller', 'vision')) == []

@@ -237,6 +237,19 @@ def test_a_recorder_of_some_topics_does_not_hold_the_start_up(model, dds, tmp_pa
         assert [t for t, _ in real[name]] == [t for t, _ in ref[name]], name
 
 
+def test_a_recorder_reading_the_lockstep_directly_writes_the_same_bag(model, dds, tmp_path):
+    """recorder:lockstep_batches false (a graph whose writers send no batches): the recorder
+    reads /joint_states and the command itself, and the bag is the same."""
+    spec, params = dds['spec'], dds['params']
+    status, lines = launch_run(tmp_path, spec, params, node_extra={
+        'recorder': ['-p', 'recorder:lockstep_batches:=false']})
+    assert status == 0, '\n'.join(f'[{n}] {l}' for n, l in lines[-30:])
+    real, ref = read(tmp_path / 'bag'), dds['refmsgs']
+    for name in T.TOPIC_BY_NAME:
+        assert [t for t, _ in real[name]] == [t for t, _ in ref[name]], name
+        assert [repr(m) for _, m in real[name]] == [repr(m) for _, m in ref[name]], name
+
+
 def _children_of(pid, needle):
     out = []
     for d in Path('/proc').iterdir():

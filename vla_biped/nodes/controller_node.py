@@ -65,7 +65,7 @@ from biped_sim.tree import Root
 from . import topics as T
 from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
 from .plant_node import control_steps, model_for, state_coordinates
-from .wire import JointStateDecoder, Wire, float64_array_cdr
+from .wire import BatchWriter, JointStateDecoder, Wire, float64_array_cdr
 
 SIGNS = ('t2', 't3', 't5', 't6', 't7', 'w8')
 HEAD_SOURCES = ('vision', 'estimate', 'state')
@@ -153,8 +153,12 @@ class ControllerNode(NodeBase):
         self.wire = Wire(self.runtime)
         cmd = T.topic(T.COMMAND_TOPIC)
         self._pub = self.create_publisher(cmd.type, cmd.name, T.writer_qos(cmd))
+        self._batch = None
         self.subscribed = False
         if self.runtime == RCLPY:
+            # the commands for the recorder, in batches (topics.LOCKSTEP_TOPICS)
+            self._batch = BatchWriter(self.create_publisher(
+                T.BATCH_TYPE, T.batch_topic(T.COMMAND_TOPIC), T.BATCH_QOS), T.BATCH_EVERY)
             # the start handshake (vla_biped.nodes.handshake): compiled code loaded and the
             # command writer matched before the plant can see this node subscribed
             self._warm_up()
@@ -184,7 +188,8 @@ class ControllerNode(NodeBase):
         self.subscribed = True
 
     def _on_gate(self):
-        if writers_ready(self, {T.COMMAND_TOPIC: self._pub._pub}, self.wait_for, self._gate_t0,
+        writers = {T.COMMAND_TOPIC: self._pub._pub, self._batch.pub.topic_name: self._batch.pub._pub}
+        if writers_ready(self, writers, self.wait_for, self._gate_t0,
                          self._gate_timeout):
             self._gate.cancel()
             self.ros_node.destroy_timer(self._gate)
@@ -277,6 +282,17 @@ class ControllerNode(NodeBase):
     def _on_event(self, msg):
         if msg.name == 'run_end':
             self.finished = True
+            if self._batch is not None:
+                self._batch.flush()
+
+    def drain(self, timeout_s: float = 2.0):
+        """rclpy, at the end of the process: the last batch of commands sent, and every
+        message delivered to the matched readers before the writers go."""
+        from rclpy.duration import Duration
+
+        self._batch.flush()
+        for pub in (self._pub, self._batch.pub):
+            pub._pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _on_mode(self, msg):
         self._free_floating = msg.data.partition('/')[2] == 'air'
@@ -394,7 +410,9 @@ class ControllerNode(NodeBase):
         cmd = tr.sgn * tau[tr.perm]
         self.commands += 1
         if self.runtime == RCLPY:      # the CDR itself (wire.float64_array_cdr)
-            self._pub.publish(float64_array_cdr(cmd, _CMD_DIMS))
+            cdr = float64_array_cdr(cmd, _CMD_DIMS)
+            self._pub.publish(cdr)
+            self._batch.add(t, cdr)
         else:
             self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
 

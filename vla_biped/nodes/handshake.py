@@ -30,11 +30,26 @@ WAITABLE: Tuple[str, ...] = ('plant', 'controller', 'vision', 'recorder')
 
 def expected_readers(topic: str, wait_for: Iterable[str]) -> Tuple[str, ...]:
     """The nodes of ``wait_for`` that must have a subscription on ``topic`` before it is
-    published (the table's subscribers; the recorder records every topic)."""
+    published (the table's subscribers; the recorder records every topic; a batch topic,
+    ``topics.batch_topic``, has the recorder only -- :func:`pending` asks it on either one
+    of a lockstep topic and its batch, as ``recorder:lockstep_batches`` has it)."""
+    if topic.startswith(T.BATCH_PREFIX + '/'):
+        return tuple(n for n in wait_for if n == 'recorder')
     t = T.topic(topic)
     subs = set(WAITABLE) if t.subscribers == ('*',) else set(t.subscribers)
     subs.add('recorder')
     return tuple(n for n in wait_for if n in subs)
+
+
+def _lockstep_pair(topic: str):
+    """The other one of (lockstep topic, its batch topic), or None."""
+    for name in T.LOCKSTEP_TOPICS:
+        bt = T.batch_topic(name)
+        if topic == name:
+            return bt
+        if topic == bt:
+            return name
+    return None
 
 
 def pending(ros_node, writers: Dict[str, object], wait_for: Sequence[str]) -> List[str]:
@@ -45,6 +60,13 @@ def pending(ros_node, writers: Dict[str, object], wait_for: Sequence[str]) -> Li
         want = expected_readers(topic, wait_for)
         infos = ros_node.get_subscriptions_info_by_topic(topic)
         have = {i.node_name for i in infos}
+        pair = _lockstep_pair(topic)
+        if pair is not None and 'recorder' in want and 'recorder' not in have:
+            # the recorder reads a lockstep topic or its batch: on the other one, it is not
+            # waited for here (that writer, matched, is)
+            other = {i.node_name for i in ros_node.get_subscriptions_info_by_topic(pair)}
+            if 'recorder' in other:
+                want = tuple(n for n in want if n != 'recorder')
         missing = [n for n in want if n not in have]
         matched = pub.get_subscription_count()
         if missing or matched < len(infos):

@@ -53,7 +53,7 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
-from .wire import CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
+from .wire import BatchWriter, CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
 
 POLICIES = ('zero', 'hold')
 #: rclpy: how often the start handshake asks the graph whether every subscriber is matched [s]
@@ -215,7 +215,12 @@ class PlantNode(NodeBase):
         cmd = T.topic(T.COMMAND_TOPIC)
         #: rclpy: the per-period messages go out and come in as CDR (vla_biped.nodes.wire)
         self._raw = self.runtime == RCLPY
+        self._batch = None
         if self._raw:
+            # the states for the recorder, in batches (topics.LOCKSTEP_TOPICS)
+            bt = T.batch_topic('/joint_states')
+            self._batch = BatchWriter(self.create_publisher(T.BATCH_TYPE, bt, T.BATCH_QOS),
+                                      T.BATCH_EVERY)
             self._decode_cmd = Float64ArrayDecoder()
             self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command_cdr,
                                                      cmd.qos, raw=True)
@@ -366,8 +371,11 @@ class PlantNode(NodeBase):
         W = pl.W_p_root
         frame, pos, vel, eff = self._state_fields(info)
         if self._raw:     # rclpy: the CDR itself (wire.joint_state_cdr), no message object
-            pub['/joint_states'].publish(joint_state_cdr(t, frame, T.STATE_JOINT_NAMES, pos,
-                                                         vel, eff))
+            cdr = joint_state_cdr(t, frame, T.STATE_JOINT_NAMES, pos, vel, eff)
+            pub['/joint_states'].publish(cdr)
+            # after the publish: every later message of this period has a later source
+            # timestamp (the recorder's time mark of the state)
+            self._batch.add(t, cdr, time.time_ns())
         else:
             pub['/joint_states'].publish(w.joint_state(t, frame, T.STATE_JOINT_NAMES, pos, vel,
                                                        eff))
@@ -527,6 +535,8 @@ class PlantNode(NodeBase):
             self._finish(final)
 
     def _finish(self, reason: str):
+        if self._batch is not None:
+            self._batch.flush()
         self.finished = True
         self.waiting = False
         self.end_reason = reason
@@ -642,6 +652,7 @@ class PlantNode(NodeBase):
         self._start_wall = self._last_report = time.monotonic()
         self._last_check = 0.0
         self._writers = {name: p._pub for name, p in self._pub.items()}
+        self._writers[self._batch.pub.topic_name] = self._batch.pub._pub
         period = min(0.01, self.command_timeout_s / 4.0)
         self._timer = self.ros_node.create_timer(period, self._on_wall_timer,
                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -705,7 +716,7 @@ class PlantNode(NodeBase):
             else:
                 self.finished, self.end_reason, self.exit_status = True, 'interrupted', 130
                 return
-        for pub in self._pub.values():
+        for pub in list(self._pub.values()) + [self._batch.pub]:
             pub._pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _pub_count_ok(self) -> bool:

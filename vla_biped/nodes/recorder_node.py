@@ -59,7 +59,7 @@ from vla_biped.ros.qos import QosProfile
 from vla_biped.ros.runtime import EMBEDDED, NodeBase, run_node
 
 from . import topics as T
-from .wire import SERIALIZERS, Wire
+from .wire import SERIALIZERS, Wire, batch_entries
 
 _STAMP = struct.Struct('<iI').unpack_from
 #: what the recorder asks of every topic on rclpy: nothing may be dropped
@@ -114,6 +114,14 @@ class RecorderNode(NodeBase):
         self._tap = None
         self.derive = None
         derive = par('derive_tf', 'auto').value
+        #: rclpy: the lockstep's state and command from the plant's and the controller's
+        #: batches (topics.LOCKSTEP_TOPICS); false: as a reader of the topics themselves (a
+        #: graph whose writers send no batches; costs the lockstep a delivery per message)
+        batches = par('lockstep_batches', True).value
+        if not isinstance(batches, bool):
+            raise ParamError(f"{fqn}: parameter 'lockstep_batches' must be a bool, got {batches!r}",
+                             name='lockstep_batches')
+        self.lockstep_batches = batches
         if derive not in ('auto', 'true', 'false'):
             raise ParamError(f"{fqn}: parameter 'derive_tf' must be auto, true or false, got "
                              f'{derive!r}', name='derive_tf')
@@ -157,8 +165,16 @@ class RecorderNode(NodeBase):
         # dropped; the time marks are still used): the plant's start handshake waits for the
         # recorder on each of its topics, and cannot know which this one records
         subscribed = {t.name: t.type for t in T.TOPICS
-                      if not (self.derive is not None and t.name in DERIVED)}
+                      if not (self.derive is not None and t.name in DERIVED)
+                      and not (self.lockstep_batches and t.name in T.LOCKSTEP_TOPICS)}
         self._hot_subs = []
+        # the lockstep's state and command come in batches of their CDR (topics.batch_topic):
+        # a second reader of each would cost the lockstep's every publish a delivery
+        for n in (T.LOCKSTEP_TOPICS if self.lockstep_batches else ()):
+            cb = self._batch_callback(n)
+            sub = self.create_subscription(T.BATCH_TYPE, T.batch_topic(n), cb, RECORD_QOS, raw=True)
+            self._raw_subs.append((sub._sub, cb))
+            self._hot_subs.append((sub._sub, cb))
         for n, type_name in subscribed.items():
             cb = self._raw_callback(n) if (n in self.topics or n in T.TIME_MARK_TOPICS) else _drop
             sub = self.create_subscription(type_name, n, cb, RECORD_QOS, raw=True)
@@ -176,37 +192,59 @@ class RecorderNode(NodeBase):
         self._tap_fn(topic, type_name, msg, t_ns)
 
     # ---------------------------------------------------------------- rclpy
+    def _mark(self, topic: str, w: int, t: int):
+        """A time mark: the message of mark topic ``topic`` published at source timestamp
+        ``w`` [ns, wall] is the state at sim time ``t``; then every pending message published
+        before every mark topic's newest is written."""
+        mw = self._mark_w
+        if not mw or w > mw[-1]:
+            mw.append(w)
+            self._mark_t.append(t)
+        else:       # the other mark topic delivered a later one first
+            i = bisect.bisect_right(mw, w)
+            mw.insert(i, w)
+            self._mark_t.insert(i, t)
+        last = self._mark_last
+        last[topic] = w
+        safe = min(last.values())
+        if safe > self._safe_w:       # every mark before it has arrived
+            self._safe_w = safe
+            self._resolve(safe)
+
+    def _batch_callback(self, topic):
+        write = self.bag.cdr_writer(topic) if topic in self.topics else None
+        state = topic == '/joint_states'
+        derive = self.derive if state else None
+
+        def cb(data, info):
+            self._last_rx = time.monotonic()
+            for t, w, cdr in batch_entries(data):
+                if write is not None:
+                    write(cdr, t)
+                if derive is not None:
+                    for dtopic, dt, ddata in derive.on_state(cdr):
+                        if dtopic in self.topics:
+                            self.bag.write(dtopic, ddata, dt)
+                if state:       # the plant's wall time just after it published the state
+                    self._mark(topic, w, t)
+        return cb
+
     def _raw_callback(self, topic):
-        derive = self.derive
         if topic in T.TIME_MARK_TOPICS:
-            on_state = derive is not None and topic == '/joint_states'
             record = topic in self.topics
+            derive = self.derive if topic == '/joint_states' else None   # lockstep_batches false
 
             def cb(data, info):
                 self._last_rx = time.monotonic()
-                w = info['source_timestamp']
                 sec, nsec = _STAMP(data, 4)
                 t = sec * 1_000_000_000 + nsec
-                mw = self._mark_w
-                if not mw or w > mw[-1]:
-                    mw.append(w)
-                    self._mark_t.append(t)
-                else:       # the other mark topic delivered a later one first
-                    i = bisect.bisect_right(mw, w)
-                    mw.insert(i, w)
-                    self._mark_t.insert(i, t)
                 if record:
                     self.bag.write(topic, data, t)
-                if on_state:
+                if derive is not None:
                     for dtopic, dt, ddata in derive.on_state(data):
                         if dtopic in self.topics:
                             self.bag.write(dtopic, ddata, dt)
-                last = self._mark_last
-                last[topic] = w
-                safe = min(last.values())
-                if safe > self._safe_w:       # every mark before it has arrived
-                    self._safe_w = safe
-                    self._resolve(safe)
+                self._mark(topic, info['source_timestamp'], t)
             return cb
 
         if topic in VISION_TOPICS:

@@ -245,6 +245,25 @@ TOPIC_BY_NAME: Dict[str, Topic] = {t.name: t for t in TOPICS}
 #: The command topic (ros2_control convention: /<controller>/commands).
 COMMAND_TOPIC = '/effort_controller/commands'
 
+#: rclpy: the lockstep's two per-period topics reach the recorder in batches, one topic per
+#: source (``batch_topic``), instead of as a second reader of each message: Fast DDS delivers
+#: every message once per matched reader inside ``publish``, on the lockstep's critical path
+#: (a third reader alone takes a bare ping-pong to 0.65-0.87 of itself).  The batches are
+#: plumbing, never recorded; the embedded runtime records the topics themselves.
+LOCKSTEP_TOPICS: Tuple[str, ...] = ('/joint_states', COMMAND_TOPIC)
+BATCH_TYPE = 'std_msgs/msg/UInt8MultiArray'
+BATCH_PREFIX = '/vla_biped/batch'
+#: messages per batch (0.01 s of states at 5 kHz)
+BATCH_EVERY = 50
+BATCH_QOS = QosProfile(depth=1, history='keep_all')
+
+
+def batch_topic(name: str) -> str:
+    """The batch topic of lockstep topic ``name`` (``/vla_biped/batch/joint_states``)."""
+    if name not in LOCKSTEP_TOPICS:
+        raise KeyError(f'{name} is not a lockstep topic {LOCKSTEP_TOPICS}')
+    return BATCH_PREFIX + name
+
 
 #: KEEP_LAST depth of every writer of a volatile topic: a reliable reader that falls behind
 #: (the recorder, on loaded cores) has this many samples of slack before the writer would
@@ -348,7 +367,21 @@ def markdown() -> str:
             else ('every node' if t.subscribers == ('*',) else '(recorder, viewers)')
         out.append(f'| `{t.name}` | `{t.type}` | {", ".join(t.publishers)} | {subs} | '
                    f'{t.rate_text} | {t.qos_text} | {_cell(t.description)} |')
-    out += ['', 'Every topic is recorded (the recorder subscribes to all of them).', '',
+    out += ['', 'Every topic is recorded (the recorder subscribes to all of them; on rclpy '
+            '`/joint_states` and `/effort_controller/commands` through their batches, below).', '',
+            '**Batches of the lockstep for the recorder (rclpy).** Fast DDS delivers a message '
+            'once per matched reader inside `publish`, so a recorder reading the two per-period '
+            'topics costs the lockstep\'s critical path a delivery per message (a third reader '
+            'alone takes a bare ping-pong to 0.65-0.87 of itself). So the plant and the '
+            'controller also send the CDR of each state and command they publish, with its log '
+            'time (the state\'s stamp; for a command the stamp of the state it answers) and, for '
+            'a state, the plant\'s wall time just after the publish (the recorder\'s time mark), '
+            f'in batches of {BATCH_EVERY} ({", ".join(f"`{batch_topic(n)}`" for n in LOCKSTEP_TOPICS)}: '
+            f'`{BATCH_TYPE}`, reliable KEEP_ALL; `vla_biped.nodes.wire.batch_cdr`) and at the end '
+            'of the run; the recorder writes those bytes, and subscribes to the two topics '
+            'themselves only with `recorder:lockstep_batches:=false` (a graph whose writers send '
+            'no batches; the same bag, as tested). The batch topics are plumbing: never recorded, '
+            'and absent on the embedded runtime, whose recorder taps every message.', '',
             '## Layouts', '',
             f'* `/joint_states` and `/gait/exchange_state` names (STATE_JOINT_NAMES): '
             f'{", ".join(STATE_JOINT_NAMES)}; `/effort_controller/commands` the first 16 '
@@ -386,7 +419,8 @@ def markdown() -> str:
             '',
             '## Start handshake (rclpy)', '',
             '* The controller loads its compiled code, then waits until its command writer is '
-            'matched by the plant and the recorder, and only then subscribes to the state; '
+            'matched by the plant and its command or batch writer by the recorder, and only '
+            'then subscribes to the state; '
             'the vision node likewise for `/head_pose` and `/head_pose/status`. The plant loads '
             'its compiled code and starts t = 0 only when each of its writers is matched by '
             'every subscriber of its topic among `wait_for` (default controller, vision, '
@@ -396,7 +430,8 @@ def markdown() -> str:
             'misses nothing.',
             '* The recorder writes each message at the sim time of its publication: the stamp '
             'of the last `/clock` or `/joint_states` the plant published before it (DDS source '
-            'timestamps, written once both topics have delivered a later one; the plant '
+            'timestamps; a state\'s from its batch entry, the plant\'s wall time just after '
+            'publishing it; written once both have delivered a later one; the plant '
             'publishes a `/clock` before any event or on-change message of a period, and waits '
             'for the command), so the command, the exchange state and the decimated topics of '
             'period k are logged at t_k, as on the embedded runtime. The vision node is off the '

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import array
 import struct
-from typing import Callable, Dict, Iterable, Sequence
+from typing import Callable, Dict, Iterable, List, Sequence
 
 import numpy as np
 
@@ -664,6 +664,74 @@ class Float64ArrayDecoder:
         return np.frombuffer(data, '<f8', k[3], k[1])
 
 
+# ------------------------------------------------------------ rclpy: batches for the recorder
+#
+# On rclpy the plant's states and the controller's commands reach the recorder in batches
+# (``vla_biped.nodes.topics.batch_topic``): a std_msgs/UInt8MultiArray (no dimensions, data
+# offset 0) whose data is a run of entries, each the log time (int64 ns), the writer's wall
+# time just after it published the message (int64 ns, the clock of DDS's source timestamps;
+# 0 where unused) and the length (uint32) of its CDR, then those bytes -- the CDR the
+# lockstep's reader got.
+
+_P_ENTRY = struct.Struct('<qqI')
+_BATCH_HEAD = _ENC + _P_U32(0) + _P_U32(0)      # encapsulation, no dims, data_offset 0
+
+
+def batch_cdr(entries: Sequence[tuple]) -> bytes:
+    """CDR of a batch of ``(log_time_ns, wall_ns, cdr)`` entries (a std_msgs/UInt8MultiArray)."""
+    parts = []
+    for t, w, cdr in entries:
+        parts.append(_P_ENTRY.pack(t, w, len(cdr)))
+        parts.append(cdr)
+    body = b''.join(parts)
+    return b''.join((_BATCH_HEAD, _P_U32(len(body)), body))
+
+
+def batch_entries(data) -> List[tuple]:
+    """The ``(log_time_ns, wall_ns, cdr)`` entries of a batch's CDR (:func:`batch_cdr`)."""
+    mv = memoryview(data)
+    if len(mv) < 16 or bytes(mv[:12]) != _BATCH_HEAD:
+        raise CdrError(f'not a lockstep batch ({len(mv)} bytes)')
+    n = _U32(mv, 12)[0]
+    end = 16 + n
+    if end > len(mv):
+        raise CdrError(f'a lockstep batch shorter than its data ({len(mv)} < {end} bytes)')
+    out, p, size = [], 16, _P_ENTRY.size
+    while p < end:
+        if p + size > end:
+            raise CdrError('a lockstep batch entry cut short')
+        t, w, k = _P_ENTRY.unpack_from(mv, p)
+        p += size
+        if p + k > end:
+            raise CdrError('a lockstep batch entry cut short')
+        out.append((t, w, bytes(mv[p:p + k])))
+        p += k
+    return out
+
+
+class BatchWriter:
+    """What one lockstep writer (the plant's state, the controller's command) also sends
+    the recorder: its messages' CDR with their log times, in one batch message every
+    ``every`` messages (:func:`batch_cdr`) and at :meth:`flush`."""
+
+    def __init__(self, publisher, every: int):
+        self.pub = publisher
+        self.every = int(every)
+        self.entries: List[tuple] = []
+        self.sent = 0
+
+    def add(self, t_ns: int, cdr: bytes, wall_ns: int = 0):
+        self.entries.append((t_ns, wall_ns, cdr))
+        if len(self.entries) >= self.every:
+            self.flush()
+
+    def flush(self):
+        if self.entries:
+            self.pub.publish(batch_cdr(self.entries))
+            self.sent += len(self.entries)
+            self.entries = []
+
+
 #: type name -> fast CDR serializer (byte-identical to the typestore's serialize_cdr).
 SERIALIZERS: Dict[str, Callable] = {
     'sensor_msgs/msg/JointState': ser_joint_state,
@@ -687,4 +755,5 @@ def serialize(msg, type_name: str) -> bytes:
 
 
 __all__ = ['Wire', 'SERIALIZERS', 'serialize', 'joint_state_cdr', 'float64_array_cdr', 'clock_cdr',
+           'batch_cdr', 'batch_entries', 'BatchWriter',
            'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrError']
