@@ -306,23 +306,23 @@ class _Writer:
         plant.held(applied=self.cmd, command=self.cmd, side_at_step=self.side)
         ex = view._tr.exchanges
         more = final is None and (view.periods is None or k < view.periods)
-        if (more and plant.state_only() and not self.rsp.due(view.t_ns)
-                and not (self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns)):
-            # most periods: the state and the command are the only messages, and no node
-            # of the graph but the recorder acts on them; their CDR goes straight to the
-            # bag, the bytes and log time the recorder's tap would write of them
-            t = view.t_ns
+        if more:
+            # the command of period k (the loop's torque, in /joint_states order)
             info = plant.tree_info(view.tree)
-            self._raw('/joint_states', plant.state_cdr(), t)
-            self.cmd = cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
-            self.side = view.root.side
-            self._raw(T.COMMAND_TOPIC, float64_array_cdr(cmd, _CMD_DIMS), t)
-            return
+            cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
+            if (plant.state_only() and not self.rsp.due(view.t_ns)
+                    and not (self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns)):
+                # most periods: the state and the command are the only messages, and no node
+                # of the graph but the recorder acts on them; their CDR goes straight to the
+                # bag, the bytes and log time the recorder's tap would write of them
+                t = view.t_ns
+                self._raw('/joint_states', plant.state_cdr(), t)
+                self.cmd, self.side = cmd, view.root.side
+                self._raw(T.COMMAND_TOPIC, float64_array_cdr(cmd, _CMD_DIMS), t)
+                return
         plant.publish_state(final)
         if more:
-            info = plant.tree_info(view.tree)
-            self.cmd = cmd = info.sgn * view._tr.rows[k, TR_TAU:TR_TAU + 18][info.perm]
-            self.side = view.root.side
+            self.cmd, self.side = cmd, view.root.side
             self.cmd_pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
             while self.n_ex < len(ex) and ex[self.n_ex].period_t_ns == view.t_ns:
                 x = ex[self.n_ex]

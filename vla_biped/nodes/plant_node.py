@@ -37,7 +37,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass
-from typing import Dict, List, Optional
+from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 
@@ -133,6 +133,15 @@ class StateFrames:
         K._joint_transforms(kt, self._q, self._ws.R, self._ws.ph)
         C.world_frames(kt, self._ws, self.WR, self.Wp)
         return info, W
+
+
+class _Due(NamedTuple):
+    """The decimated messages of one state (PlantNode._decimated_due)."""
+    clock: bool
+    energy: bool
+    tf: bool
+    ground_truth: bool
+    contacts: bool
 
 
 def fall_end(plant) -> Optional[str]:
@@ -340,7 +349,8 @@ class PlantNode(NodeBase):
         before = (final is not None or self._n_events < len(evs)
                   or self._n_footsteps < len(pl.support_positions)
                   or side != self._last_side or name is not None)
-        if before or k % self.clock_dec == 0:
+        due = self._decimated_due(k, final)
+        if before or due.clock:
             self._publish_clock(t)
         # hybrid events of the last period (and exchanges' footsteps)
         for i in range(self._n_events, len(evs)):
@@ -380,17 +390,16 @@ class PlantNode(NodeBase):
             pub['/joint_states'].publish(w.joint_state(t, frame, T.STATE_JOINT_NAMES, pos, vel,
                                                        eff))
         # decimated: after the state (the controller is computing meanwhile)
-        if final is not None or k % self.energy_dec == 0:
+        if due.energy:
             self._publish_energy()
-        tf_due = (final is not None or k % self.tf_dec == 0) and '/tf' in pub
-        gt_due = final is not None or k % self.gt_dec == 0
+        tf_due, gt_due = due.tf, due.ground_truth
         if tf_due or gt_due:
             WR, Wp = self._frames()
             if tf_due:
                 pel = point_world(WR, Wp, info.pelvis, info.pelvis_com, W)
                 pub['/tf'].publish(w.tf([(t, WORLD, BASE, pel,
                                           quat_from_matrix(WR[info.pelvis]))]))
-        if k >= 1 and (k % self.contact_dec == 0 or final is not None):
+        if due.contacts:
             self._publish_contacts(t - self.dt_ns)
         if gt_due:
             head = point_world(WR, Wp, info.head_body, info.head_off, W)
@@ -424,9 +433,16 @@ class PlantNode(NodeBase):
         if (self._n_events < len(pl.events) or self._n_footsteps < len(pl.support_positions)
                 or pl.root.side != self._last_side or pl.mode_key() != self._last_mode_key):
             return False
-        return not (k % self.clock_dec == 0 or k % self.energy_dec == 0 or k % self.gt_dec == 0
-                    or (k % self.tf_dec == 0 and '/tf' in self._pub)
-                    or (k >= 1 and k % self.contact_dec == 0))
+        return not any(self._decimated_due(k, None))
+
+    def _decimated_due(self, k: int, final: Optional[str]) -> '_Due':
+        """Which decimated messages the state k publishes (all at the final state but the
+        clock, which precedes anything else there anyway)."""
+        end = final is not None
+        return _Due(clock=k % self.clock_dec == 0, energy=end or k % self.energy_dec == 0,
+                    tf=(end or k % self.tf_dec == 0) and '/tf' in self._pub,
+                    ground_truth=end or k % self.gt_dec == 0,
+                    contacts=k >= 1 and (end or k % self.contact_dec == 0))
 
     def state_cdr(self) -> bytes:
         """The CDR of the ``/joint_states`` message :meth:`publish_state` publishes now

@@ -183,9 +183,13 @@ class RecorderNode(NodeBase):
                 self._hot_subs.append((sub._sub, cb))
         self._passes = 0
         if self.derive is not None:
-            for topic, t, data in self.derive.static():
-                if topic in self.topics:
-                    self.bag.write(topic, data, t)
+            self._write_derived(self.derive.static())
+
+    def _write_derived(self, items):
+        """Write the recorded ones of derived ``(topic, log time, CDR)`` messages."""
+        for topic, t, data in items:
+            if topic in self.topics:
+                self.bag.write(topic, data, t)
 
     def _on_tap(self, topic, type_name, msg, t_ns):
         """What the tap does with one message (the tap is :meth:`BagRecorder.make_tap`'s)."""
@@ -222,9 +226,7 @@ class RecorderNode(NodeBase):
                 if write is not None:
                     write(cdr, t)
                 if derive is not None:
-                    for dtopic, dt, ddata in derive.on_state(cdr):
-                        if dtopic in self.topics:
-                            self.bag.write(dtopic, ddata, dt)
+                    self._write_derived(derive.on_state(cdr))
                 if state:       # the plant's wall time just after it published the state
                     self._mark(topic, w, t)
         return cb
@@ -241,9 +243,7 @@ class RecorderNode(NodeBase):
                 if record:
                     self.bag.write(topic, data, t)
                 if derive is not None:
-                    for dtopic, dt, ddata in derive.on_state(data):
-                        if dtopic in self.topics:
-                            self.bag.write(dtopic, ddata, dt)
+                    self._write_derived(derive.on_state(data))
                 self._mark(topic, info['source_timestamp'], t)
             return cb
 
@@ -397,9 +397,7 @@ class RecorderNode(NodeBase):
             self._resolve(None)
             self._resolve_vision(final=True)
             if self.derive is not None:
-                for topic, t, data in self.derive.final(self._run_end):
-                    if topic in self.topics:
-                        self.bag.write(topic, data, t)
+                self._write_derived(self.derive.final(self._run_end))
         self.bag.close()
 
     def destroy_node(self):

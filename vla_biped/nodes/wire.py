@@ -718,7 +718,6 @@ class BatchWriter:
         self.pub = publisher
         self.every = int(every)
         self.entries: List[tuple] = []
-        self.sent = 0
 
     def add(self, t_ns: int, cdr: bytes, wall_ns: int = 0):
         self.entries.append((t_ns, wall_ns, cdr))
@@ -728,7 +727,6 @@ class BatchWriter:
     def flush(self):
         if self.entries:
             self.pub.publish(batch_cdr(self.entries))
-            self.sent += len(self.entries)
             self.entries = []
 
 
