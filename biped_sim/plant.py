@@ -363,6 +363,19 @@ class Plant:
         tau = self._check_tau(tau)
         self._sc.evn[0] = 0
         code, used = C.advance(self.kt, self.geo, self._hs, tau, self.dt_ns * 1e-9, self._sc)
+        self.finish_advance(code=code, used=used, tau=tau)
+
+    def finish_advance(self, *, code: int, used: float, tau: np.ndarray) -> None:
+        """The rest of :meth:`step` after its first ``advance()`` of the period (``code``,
+        ``used``) on :meth:`kernel_buffers` under ``tau``: take its events, then
+        :meth:`finish_step`.  Compiled code that makes that call itself (the plant node's
+        ``plant_period``) hands the period back here."""
+        if code == C.R_DONE and self._sc.evn[0] == 0 and not self._pending_exchange:
+            # most periods: what finish_step does of a whole, quiet period
+            self.t_ns += self.dt_ns
+            self._sync_books()
+            self._last_finite = (self.q.copy(), self.qd.copy())
+            return
         self._collect_events(self.t_ns, 0.0)
         self.finish_step(code=code, used=used, tau=tau)
 

@@ -6,7 +6,7 @@
 # model-card open choices default to config/model.yaml (see docs/topics.md).
 /**:
   ros__parameters:
-    use_sim_time: true
+    use_sim_time: true         # (the plant, the clock's source, and the recorder stay off it)
     config: ''                 # model file ('' = the package's config/model.yaml)
     control_period: 0.0002     # [s] controller period, a multiple of the sampling time (ZOH)
     wait_for: [controller, vision, recorder]  # rclpy start handshake: subscribers to wait for ([none]: none)

@@ -40,8 +40,9 @@ def generate_launch_description():
     # `ros2 bag record` is started first and subscribes while the nodes load
     no_recorder = {'wait_for': ['controller', 'vision']}
 
+    # the plant is the clock's source: its node keeps use_sim_time false whatever it is given
     plant = Node(package=PACKAGE, executable='plant', name='plant', output='screen',
-                 parameters=[params_file, sim_time, no_recorder,
+                 parameters=[params_file, no_recorder,
                              {'duration_s': ParameterValue(duration, value_type=float)}])
     vision = Node(package=PACKAGE, executable='vision', name='vision', output='screen',
                   parameters=[params_file, sim_time, no_recorder])

@@ -299,7 +299,8 @@ def test_launch_file_structure(monkeypatch, model):
         params = by_name[n]['parameters']
         assert isinstance(params[0], classes['LaunchConfiguration'])
         assert params[0].args == ('params_file',)
-        assert {'use_sim_time': True} in params
+        # every node but the clock's source runs on simulated time
+        assert ({'use_sim_time': True} in params) == (n != 'plant')
     rsp = by_name['robot_state_publisher']
     assert rsp['package'] == 'robot_state_publisher'
     assert {'robot_description': __import__('biped_sim.urdf', fromlist=['x']).urdf_string(model)} \

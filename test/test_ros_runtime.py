@@ -445,6 +445,13 @@ def test_rclpy_adapter_on_a_real_node(rclpy_ctx):
     assert n.runtime == 'rclpy' and n.context is None and n.ros_node is not None
     assert n.get_fully_qualified_name() == '/ctl'
     assert n.ros_node.get_parameter('use_sim_time').value is True
+    # a node off simulated time (the plant, the recorder) whatever the parameters say
+    src = NodeBase('src', context=rclpy_ctx, args=['--ros-args', '-p', 'use_sim_time:=true'],
+                   use_sim_time=False)
+    assert src.ros_node.get_parameter('use_sim_time').value is False
+    clock_readers = {i.node_name for i in n.ros_node.get_subscriptions_info_by_topic('/clock')}
+    assert 'ctl' in clock_readers and 'src' not in clock_readers
+    src.destroy_node()
     pub = n.create_publisher('sensor_msgs/JointState', 'joint_states', 5)
     assert pub.msg_type == 'sensor_msgs/msg/JointState' and pub.qos_depth == 5
     info = n.ros_node.get_publishers_info_by_topic('/joint_states')

@@ -64,6 +64,7 @@ from biped_sim.tree import Root
 
 from . import topics as T
 from .handshake import steady_timer as _steady_timer, wait_for_parameter, writers_ready
+from .controller_period import ControllerArgs, controller_period
 from .plant_node import control_steps, model_for, state_coordinates
 from .wire import BatchWriter, JointStateDecoder, Wire, float64_array_cdr
 
@@ -132,6 +133,7 @@ class ControllerNode(NodeBase):
         self.core = ControllerCore(self.params, n=n)
         self._q = np.zeros(n)
         self._trees: Dict[Root, _Tree] = {}
+        self._args: Dict[str, ControllerArgs] = {}      # by support pivot frame
         self._by_frame: Dict[str, _Tree] = {}
         self._cur: Optional[_Tree] = None
         self._initialized = False
@@ -217,6 +219,9 @@ class ControllerNode(NodeBase):
             core.on_exchange(tr.kt, q, W, t_ns=0, t_exchange_ns=0, ref_off=tr.ref_off)
             core.torque(tr.kt, q, W, t_ns=0, support_right=False, free_floating=False,
                         head_body=tr.head_body, head_off=tr.head_off, ref_off=tr.ref_off)
+        if self.head_source == 'state':
+            a = self._controller_args(tr)._replace(ctl=np.zeros(4), q=np.zeros(n), tau=np.zeros(n))
+            controller_period(a, np.zeros(len(T.STATE_JOINT_NAMES)), 0.0, False)
 
     # ---------------------------------------------------------------- parameters
     def _declare_control_params(self, cfg) -> ControlParams:
@@ -387,6 +392,16 @@ class ControllerNode(NodeBase):
         tr = self._by_frame.get(frame)
         if tr is None:
             tr = self._by_frame[frame] = self._tree(*T.parse_frame(frame))
+        if self._initialized and self.head_source == 'state':
+            self._cur = tr
+            # coordinates, torque and command in one compiled call (controller_period)
+            a = self._args.get(frame)
+            if a is None:
+                a = self._args[frame] = self._controller_args(tr)
+            controller_period(a, np.array(js.position, dtype=np.float64), t * 1e-9,
+                              self._free_floating)
+            self._publish_command(t, a.cmd)
+            return
         side = tr.root.side
         q = self._q
         W = state_coordinates(js.position, tr.perm, tr.sgn, q)
@@ -407,14 +422,28 @@ class ControllerNode(NodeBase):
             true = point_world(core.WR, core.Wp, int(tr.head_body), tr.head_off, W)
             if measured != true:
                 self._vision_correction(tr, q, W, np.subtract(true, measured), tau)
-        cmd = tr.sgn * tau[tr.perm]
+        self._publish_command(t, tr.sgn * tau[tr.perm])
+
+    def _publish_command(self, t: int, cmd: np.ndarray):
         self.commands += 1
         if self.runtime == RCLPY:      # the CDR itself (wire.float64_array_cdr)
             cdr = float64_array_cdr(cmd, _CMD_DIMS)
             self._pub.publish(cdr)
             self._batch.add(t, cdr)
         else:
-            self._pub.publish(self.wire.float64_array(cmd, _CMD_DIMS))
+            # embedded messages share their arrays: each command its own
+            self._pub.publish(self.wire.float64_array(cmd.copy(), _CMD_DIMS))
+
+    def _controller_args(self, tr: _Tree) -> ControllerArgs:
+        """The :class:`ControllerArgs` of the tree ``tr`` (ideal vision: ``core`` without
+        feedback)."""
+        core = self.core
+        return ControllerArgs(kt=tr.kt, perm=tr.perm, sgn=tr.sgn, head_body=np.int64(tr.head_body),
+                              head_off=tr.head_off, ref_off=tr.ref_off,
+                              support_right=tr.root.side == 'right', ctl=core.ctl, p=core.p,
+                              iv=core.iv, ws=core.ws, WR=core.WR, Wp=core.Wp, row=core.row,
+                              tau=core.tau, q=self._q, W=np.zeros(3),
+                              cmd=np.zeros(len(T.JOINT_NAMES)))
 
     def _estimate_state(self, tr: _Tree, frame: str, q, W):
         """Camera vision: the feedback at the first state, and at a change of support point

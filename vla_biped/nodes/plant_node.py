@@ -44,7 +44,7 @@ import numpy as np
 from biped_sim import contact as C
 from biped_sim import kernel as K
 from biped_sim.frames import point_world, quat_from_matrix
-from biped_sim.log import L_LEN, log_step
+from biped_sim.log import L_LEN
 from biped_sim.model import Model, load as load_model
 from biped_sim.plant import Plant
 from vla_biped.ros import ParamError
@@ -53,6 +53,7 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
+from .plant_period import PeriodArgs, plant_period
 from .wire import BatchWriter, CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
 
 POLICIES = ('zero', 'hold')
@@ -178,7 +179,8 @@ class PlantNode(NodeBase):
 
     def __init__(self, *, model: Optional[Model] = None, keep_torques: bool = False,
                  node_name: str = 'plant', **kwargs):
-        super().__init__(node_name, **kwargs)
+        # the clock's source: on rclpy its clock does not follow its own /clock
+        super().__init__(node_name, use_sim_time=False, **kwargs)
         par = self.declare_parameter
         fqn = self.get_fully_qualified_name()
         config = par('config', '').value
@@ -259,6 +261,10 @@ class PlantNode(NodeBase):
         self._frames_t = -1
         self._nj = len(T.JOINT_NAMES)
         self._ns = len(T.STATE_JOINT_NAMES)
+        #: /joint_states position, velocity, effort of the state (t_ns, tree) _fields_at,
+        #: from plant_period
+        self._fields = np.zeros((3, self._ns))
+        self._fields_at = None
         # rclpy: the arrays are copied into the CDR: one set of buffers serves every period
         self._state_buf = (None if self.runtime != RCLPY else
                            (np.empty(self._ns), np.zeros(self._ns), np.zeros(self._ns)))
@@ -406,10 +412,35 @@ class PlantNode(NodeBase):
             pub['/head_pose/ground_truth'].publish(
                 w.pose_stamped(t, WORLD, head, quat_from_matrix(WR[info.head_body])))
 
+    def _period_args(self) -> PeriodArgs:
+        """:class:`PeriodArgs` of the current support tree and plant records (made again
+        when a re-rooting or a state reset replaced any of them)."""
+        pl = self.plant
+        a = self._pargs
+        rec = pl.kernel_buffers()
+        if (a is None or a.hs is not rec.hs or a.sc is not rec.sc or a.kt is not pl.kt
+                or a.geo is not pl.geo or a.W_p_root is not pl.W_p_root):
+            info = self._info(pl.tree)
+            a = self._pargs = PeriodArgs(
+                kt=pl.kt, geo=pl.geo, hs=rec.hs, sc=rec.sc, perm=info.perm, sgn=info.sgn,
+                tau=np.zeros(pl.tree.n), ws=self._ws, WR=self._WR, Wp=self._Wp,
+                head_body=np.int64(info.head_body), head_off=info.head_off,
+                support_right=pl.root.side == 'right', W_p_root=pl.W_p_root, log=self.log,
+                log_n=self._log_n, dt=self.dt_ns * 1e-9, fields=self._fields)
+        return a
+
+    _pargs = None
+
     def _state_fields(self, info: TreeInfo):
         """(frame id, position, velocity, effort) of ``/joint_states`` at the current state:
         the 16 joints (anatomical) and the floating root's 5 virtual joints after them."""
         pl = self.plant
+        at = self._fields_at
+        if at is not None and at[0] == pl.t_ns and at[1] is pl.tree:
+            # plant_period's, of this state (rclpy: copied into the CDR; embedded: messages
+            # share their arrays, so each state gets its own)
+            f = self._fields if self._state_buf is not None else self._fields.copy()
+            return T.frame_of(pl.root.side, pl.root.pivot), f[0], f[1], f[2]
         q, qd, W = pl.q, pl.qd, pl.W_p_root
         nj = self._nj
         pos = self._pos_buf()
@@ -530,18 +561,23 @@ class PlantNode(NodeBase):
 
     def _step_once(self):
         pl = self.plant
-        info = self._info(pl.tree)
-        tau = np.zeros(pl.tree.n)
-        tau[info.perm] = info.sgn * self._cmd
-        WR, Wp = self._frames()
-        log_step(pl.kt, pl.geo, pl.q, pl.qd, tau, pl.kernel_buffers().hs.mode, pl.W_p_root, np.int64(info.head_body),
-                 info.head_off, pl.root.side == 'right', np.int64(pl.t_ns), WR, Wp, self.log,
-                 self._log_n)
+        tree = pl.tree
+        if pl.fallen is not None:
+            pl.step(tau=np.zeros(tree.n))      # raises PlantFallen, as it always did
+        t0 = pl.t_ns
+        a = self._period_args()
+        # the torque map, the frames of the state, its log row and the period's first
+        # advance in one compiled call (plant_period); the plant takes the period back
+        code, used = plant_period(a, self._cmd, np.int64(t0))
+        tau = a.tau
+        self._frames_t, self._frames_tree = t0, tree
         if self.keep_torques:
             self.applied_torques.append(tau.copy())
         self._applied = self._cmd
         self._side_at_step = pl.root.side
-        pl.step(tau=tau)
+        pl.finish_advance(code=code, used=used, tau=tau)
+        # the state's /joint_states fields as plant_period left them, if the tree stood
+        self._fields_at = (pl.t_ns, tree) if code == C.R_DONE and pl.tree is tree else None
         pl.check_books_if_due()
         final = fall_end(pl)
         if final is None and pl.t_ns + self.dt_ns > self.duration_ns:
@@ -683,9 +719,15 @@ class PlantNode(NodeBase):
         K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
         C.world_frames(scratch.kt, ws, WR, Wp)
         log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
-        log_step(scratch.kt, scratch.geo, scratch.q, scratch.qd, np.zeros(n), scratch.kernel_buffers().hs.mode,
-                 scratch.W_p_root, np.int64(info.head_body), info.head_off,
-                 scratch.root.side == 'right', np.int64(0), WR, Wp, log, cnt)
+        rec = scratch.kernel_buffers()
+        a = PeriodArgs(kt=scratch.kt, geo=scratch.geo, hs=rec.hs, sc=rec.sc, perm=info.perm,
+                       sgn=info.sgn, tau=np.zeros(n), ws=ws, WR=WR, Wp=Wp,
+                       head_body=np.int64(info.head_body), head_off=info.head_off,
+                       support_right=scratch.root.side == 'right', W_p_root=scratch.W_p_root,
+                       log=log, log_n=cnt, dt=self.dt_ns * 1e-9, fields=np.zeros_like(self._fields))
+        code, used = plant_period(a, np.zeros(len(T.JOINT_NAMES)), np.int64(0))
+        tau = a.tau
+        scratch.finish_advance(code=code, used=used, tau=tau)
         scratch.step(tau=np.zeros(n))
         scratch.contact_forces()
         scratch.link_energies()

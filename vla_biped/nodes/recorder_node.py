@@ -79,7 +79,9 @@ class RecorderNode(NodeBase):
 
     def __init__(self, *, node_name: str = 'recorder', custom_data: Optional[dict] = None,
                  **kwargs):
-        super().__init__(node_name, **kwargs)
+        # log times come from the stamps (as `ros2 bag record` without --use-sim-time): on
+        # rclpy its clock does not follow /clock, which it records all the same
+        super().__init__(node_name, use_sim_time=False, **kwargs)
         par = self.declare_parameter
         fqn = self.get_fully_qualified_name()
         bag_path = par('bag_path', '').value

@@ -163,7 +163,8 @@ _LATCH = QosProfile(depth=1, durability='transient_local')
 TOPICS: Tuple[Topic, ...] = (
     Topic('/clock', 'rosgraph_msgs/msg/Clock', ('plant',), ('*',), 'decimated',
           'clock_decimation', QosProfile(depth=1),
-          'simulated time t_k; every node runs on it (use_sim_time).  Also at every period '
+          'simulated time t_k; every node runs on it (use_sim_time) but its source, the plant, '
+          'and the recorder, which records it and times messages by their stamps.  Also at every period '
           'whose state is preceded by an event or on-change message (/gait/*), and at the end '
           'of the run, so that the recorder times those (CLOCK_RULE); no node needs it '
           'faster: each /clock costs every node a take (rclpy\'s TimeSource)', 50),

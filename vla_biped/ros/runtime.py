@@ -33,7 +33,8 @@ A thin adapter over ``rclpy.node.Node`` (composition: the rclpy node is ``node.r
 ``create_publisher(get_message(type), topic, QoSProfile(depth=...))``,
 ``create_subscription(...)``, ``declare_parameter(name, value)``; the node is created with
 ``parameter_overrides=[Parameter('use_sim_time', Parameter.Type.BOOL, True)]`` so its clock
-follows ``/clock``.  :func:`run_node` is the conventional thin ``main()``.  No timers are
+follows ``/clock`` (``False`` for the plant, the clock's source, and the recorder, which
+times messages by their stamps: ``NodeBase(use_sim_time=False)``).  :func:`run_node` is the conventional thin ``main()``.  No timers are
 offered on either runtime: lockstep is driven by message flow (the simulator node publishes
 ``/clock`` and state when it has stepped; the others react).
 """
@@ -116,8 +117,9 @@ class _RclpyNode:
         for pname, value in (parameter_overrides or {}).items():
             v, _ = _params.normalize_value(value, name=pname, source='parameter_overrides')
             overrides.append(RclpyParameter(pname, value=v))
-        if use_sim_time:
-            overrides.append(RclpyParameter('use_sim_time', RclpyParameter.Type.BOOL, True))
+        # either way an override: it wins over the params file's `/**: use_sim_time`
+        overrides.append(RclpyParameter('use_sim_time', RclpyParameter.Type.BOOL,
+                                        bool(use_sim_time)))
         self.node = Node(node_name, context=context, cli_args=args, namespace=namespace,
                          parameter_overrides=overrides)
         self.name = self.node.get_name()
@@ -187,13 +189,16 @@ class NodeBase:
     :func:`get_default_context`).  ``args``: this node's own command-line arguments
     (``--ros-args ...``, rclpy's ``cli_args``).  ``parameter_overrides``: ``{name: value}``
     that override every params file and ``-p`` rule.  ``runtime`` forces 'embedded' or
-    'rclpy'.
+    'rclpy'.  ``use_sim_time`` (rclpy): the node's clock follows ``/clock`` (its
+    TimeSource subscribes to it); False for a node that has no use for it -- the clock's
+    own source, a recorder that times messages by their stamps (``ros2 bag record``
+    without ``--use-sim-time``) -- so that every ``/clock`` costs one reader less.
     """
 
     def __init__(self, node_name: str, *, namespace: Optional[str] = None, context=None,
                  args: Optional[List[str]] = None,
                  parameter_overrides: Optional[Dict[str, Any]] = None,
-                 runtime: Optional[str] = None):
+                 runtime: Optional[str] = None, use_sim_time: bool = True):
         if runtime is None:
             runtime = EMBEDDED if isinstance(context, EmbeddedContext) else RCLPY
         if runtime == EMBEDDED:
@@ -205,7 +210,8 @@ class NodeBase:
         elif runtime == RCLPY:
             if isinstance(context, EmbeddedContext):
                 raise RosRuntimeError('an EmbeddedContext cannot run an rclpy node')
-            self._impl = _RclpyNode(node_name, namespace, context, args, parameter_overrides)
+            self._impl = _RclpyNode(node_name, namespace, context, args, parameter_overrides,
+                                    use_sim_time=use_sim_time)
         else:
             raise RosRuntimeError(f"unknown runtime {runtime!r}; expected 'rclpy' or 'embedded'")
         self._destroyed = False
