@@ -233,6 +233,21 @@ def test_rclpy_cdr_in_and_out_of_the_lockstep():
             ref = deserialize_message(cdr, Float64MultiArray)
             assert [(d.label, d.size, d.stride) for d in ref.layout.dim] == [tuple(d) for d in dims]
             assert np.array_equal(fdec(cdr), x) and np.array_equal(fdec(serialize_message(ref)), x)
+    # the contact forces: the embedded message's fast serialization, byte for byte, and what
+    # rclpy reads
+    from geometry_msgs.msg import WrenchStamped
+
+    from vla_biped.nodes.wire import ser_wrench_stamped, wrench_stamped_cdr
+    emb = Wire('embedded')
+    for frame in ('world', 'left_toe', ''):
+        f = rng.normal(size=3) * 300.0
+        t = int(rng.integers(0, 2**40))
+        cdr = wrench_stamped_cdr(t, frame, f)
+        assert cdr == ser_wrench_stamped(emb.wrench_stamped(t, frame, f))
+        ref = deserialize_message(cdr, WrenchStamped)
+        assert ref.header.frame_id == frame and (ref.wrench.force.x, ref.wrench.force.y,
+                                                 ref.wrench.force.z) == tuple(f)
+        assert ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec == t
     with pytest.raises(CdrError):
         JointStateDecoder()(joint_state_cdr(0, 'x', ('a',), [1.0], [1.0], [1.0])[:-8])
     with pytest.raises(CdrError):
@@ -285,8 +300,9 @@ def test_the_recorder_reads_the_lockstep_topics_from_their_batches_only():
 
     js, bjs = '/joint_states', T.batch_topic('/joint_states')
     assert expected_readers(js, DEFAULT_WAIT_FOR) == ('controller', 'recorder')
-    for name in T.LOCKSTEP_TOPICS:
+    for name in T.BATCHED_TOPICS:
         assert expected_readers(T.batch_topic(name), DEFAULT_WAIT_FOR) == ('recorder',)
+    assert set(T.BATCHED_TOPICS) == set(T.LOCKSTEP_TOPICS) | {'/contact/left_foot', '/contact/right_foot'}
     with pytest.raises(KeyError):
         T.batch_topic('/clock')
     writers = lambda graph: {t: Pub(len(graph.subs.get(t, ()))) for t in (js, bjs)}
@@ -301,3 +317,10 @@ def test_the_recorder_reads_the_lockstep_topics_from_their_batches_only():
     assert len(pending(g, writers(g), DEFAULT_WAIT_FOR)) == 2
     # without the recorder in wait_for, nothing waits for it
     assert pending(g, writers(g), ('controller', 'vision')) == []
+    # a contact topic (no reader but the recorder): the same rule
+    ct, bct = '/contact/left_foot', T.batch_topic('/contact/left_foot')
+    cw = lambda graph: {t: Pub(len(graph.subs.get(t, ()))) for t in (ct, bct)}
+    g = Graph({bct: ['recorder']})
+    assert pending(g, cw(g), DEFAULT_WAIT_FOR) == []
+    g = Graph({})
+    assert len(pending(g, cw(g), DEFAULT_WAIT_FOR)) == 2

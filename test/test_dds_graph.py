@@ -289,7 +289,7 @@ def test_inspect_the_live_graph_then_ctrl_c(model, tmp_path):
         biped = [sys.executable, '-m', 'vla_biped']
         # (discovery windows of 8 s: on 2 cores shared by four node processes and four inspectors a
         # participant's announcement can take longer than 3 s, and /plant was once missed)
-        cmds = {'hz': ['topic', 'hz', '/joint_states', '-n', '2', '-w', '1'],
+        cmds = {'hz': ['topic', 'hz', '/joint_states', '-n', '2', '-w', '1', '--discovery', '8'],
                 'nodes': ['node', 'list', '--discovery', '8'], 'info': ['topic', 'info', '/joint_states', '--discovery', '8'],
                 'list': ['topic', 'list', '-t', '--discovery', '8']}
         for _attempt in range(3):

@@ -186,7 +186,9 @@ class ControllerNode(NodeBase):
                 self.create_subscription(t.type, t.name, lambda cdr: on_js(decode(cdr)), t.qos,
                                          raw=True)
                 continue
-            self.create_subscription(t.type, t.name, subs[t.name], t.qos)
+            # an ignored topic is taken as CDR (rclpy: no message is built of it)
+            self.create_subscription(t.type, t.name, subs[t.name], t.qos,
+                                     raw=subs[t.name] is _ignore and self.runtime == RCLPY)
         self.subscribed = True
 
     def _on_gate(self):

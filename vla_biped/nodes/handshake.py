@@ -42,8 +42,8 @@ def expected_readers(topic: str, wait_for: Iterable[str]) -> Tuple[str, ...]:
 
 
 def _lockstep_pair(topic: str):
-    """The other one of (lockstep topic, its batch topic), or None."""
-    for name in T.LOCKSTEP_TOPICS:
+    """The other one of (batched topic, its batch topic), or None."""
+    for name in T.BATCHED_TOPICS:
         bt = T.batch_topic(name)
         if topic == name:
             return bt

@@ -54,7 +54,8 @@ from biped_sim.tree import Root, other
 from . import topics as T
 from .handshake import pending, wait_for_parameter
 from .plant_period import PeriodArgs, plant_period
-from .wire import BatchWriter, CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr
+from .wire import (BatchWriter, CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr,
+                   wrench_stamped_cdr)
 
 POLICIES = ('zero', 'hold')
 #: rclpy: how often the start handshake asks the graph whether every subscriber is matched [s]
@@ -227,11 +228,16 @@ class PlantNode(NodeBase):
         #: rclpy: the per-period messages go out and come in as CDR (vla_biped.nodes.wire)
         self._raw = self.runtime == RCLPY
         self._batch = None
+        self._contact_batches: Dict[str, BatchWriter] = {}
         if self._raw:
             # the states for the recorder, in batches (topics.LOCKSTEP_TOPICS)
             bt = T.batch_topic('/joint_states')
             self._batch = BatchWriter(self.create_publisher(T.BATCH_TYPE, bt, T.BATCH_QOS),
                                       T.BATCH_EVERY)
+            # ... and the contact forces (topics.CONTACT_TOPICS)
+            self._contact_batches = {
+                name: BatchWriter(self.create_publisher(T.BATCH_TYPE, T.batch_topic(name), T.BATCH_QOS),
+                                  T.BATCH_EVERY) for name in T.CONTACT_TOPICS}
             self._decode_cmd = Float64ArrayDecoder()
             self._cmd_sub = self.create_subscription(cmd.type, cmd.name, self._on_command_cdr,
                                                      cmd.qos, raw=True)
@@ -514,6 +520,13 @@ class PlantNode(NodeBase):
         free = (0.0, f['free_toe_tangential'] + f['free_heel_tangential'],
                 f['free_toe_normal'] + f['free_heel_normal'])
         left, right = (sup, free) if self._side_at_step == 'left' else (free, sup)
+        if self._raw:      # the CDR itself, to the topic (a viewer's) and the recorder's batch
+            t = self.plant.t_ns
+            for name, force in (('/contact/left_foot', left), ('/contact/right_foot', right)):
+                cdr = wrench_stamped_cdr(stamp, WORLD, force)
+                self._pub[name].publish(cdr)
+                self._contact_batches[name].add(t, cdr)
+            return
         self._pub['/contact/left_foot'].publish(self.wire.wrench_stamped(stamp, WORLD, left))
         self._pub['/contact/right_foot'].publish(self.wire.wrench_stamped(stamp, WORLD, right))
 
@@ -587,8 +600,9 @@ class PlantNode(NodeBase):
             self._finish(final)
 
     def _finish(self, reason: str):
-        if self._batch is not None:
-            self._batch.flush()
+        for batch in [self._batch, *self._contact_batches.values()]:
+            if batch is not None:
+                batch.flush()
         self.finished = True
         self.waiting = False
         self.end_reason = reason
@@ -704,7 +718,8 @@ class PlantNode(NodeBase):
         self._start_wall = self._last_report = time.monotonic()
         self._last_check = 0.0
         self._writers = {name: p._pub for name, p in self._pub.items()}
-        self._writers[self._batch.pub.topic_name] = self._batch.pub._pub
+        for batch in [self._batch, *self._contact_batches.values()]:
+            self._writers[batch.pub.topic_name] = batch.pub._pub
         period = min(0.01, self.command_timeout_s / 4.0)
         self._timer = self.ros_node.create_timer(period, self._on_wall_timer,
                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -774,7 +789,7 @@ class PlantNode(NodeBase):
             else:
                 self.finished, self.end_reason, self.exit_status = True, 'interrupted', 130
                 return
-        for pub in list(self._pub.values()) + [self._batch.pub]:
+        for pub in list(self._pub.values()) + [b.pub for b in (self._batch, *self._contact_batches.values())]:
             pub._pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _pub_count_ok(self) -> bool:

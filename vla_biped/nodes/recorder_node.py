@@ -59,7 +59,7 @@ from vla_biped.ros.qos import QosProfile
 from vla_biped.ros.runtime import EMBEDDED, NodeBase, run_node
 
 from . import topics as T
-from .wire import SERIALIZERS, Wire, batch_entries
+from .wire import SERIALIZERS, JointStateDecoder, Wire, batch_entries
 
 _STAMP = struct.Struct('<iI').unpack_from
 #: what the recorder asks of every topic on rclpy: nothing may be dropped
@@ -116,8 +116,8 @@ class RecorderNode(NodeBase):
         self._tap = None
         self.derive = None
         derive = par('derive_tf', 'auto').value
-        #: rclpy: the lockstep's state and command from the plant's and the controller's
-        #: batches (topics.LOCKSTEP_TOPICS); false: as a reader of the topics themselves (a
+        #: rclpy: the lockstep's state and command and the contact forces from the plant's and
+        #: the controller's batches (topics.BATCHED_TOPICS); false: as a reader of the topics themselves (a
         #: graph whose writers send no batches; costs the lockstep a delivery per message)
         batches = par('lockstep_batches', True).value
         if not isinstance(batches, bool):
@@ -168,11 +168,12 @@ class RecorderNode(NodeBase):
         # recorder on each of its topics, and cannot know which this one records
         subscribed = {t.name: t.type for t in T.TOPICS
                       if not (self.derive is not None and t.name in DERIVED)
-                      and not (self.lockstep_batches and t.name in T.LOCKSTEP_TOPICS)}
+                      and not (self.lockstep_batches and t.name in T.BATCHED_TOPICS)}
         self._hot_subs = []
-        # the lockstep's state and command come in batches of their CDR (topics.batch_topic):
-        # a second reader of each would cost the lockstep's every publish a delivery
-        for n in (T.LOCKSTEP_TOPICS if self.lockstep_batches else ()):
+        # the lockstep's state and command and the contact forces come in batches of their
+        # CDR (topics.batch_topic): a reader of each would cost the plant or the controller a
+        # delivery per message
+        for n in (T.BATCHED_TOPICS if self.lockstep_batches else ()):
             cb = self._batch_callback(n)
             sub = self.create_subscription(T.BATCH_TYPE, T.batch_topic(n), cb, RECORD_QOS, raw=True)
             self._raw_subs.append((sub._sub, cb))
@@ -459,6 +460,7 @@ class TfDerivation:
         self._frames = StateFrames(model)
         self._plant_done = set()
         self._last = None                       # (stamp, js) of the newest state
+        self._js_decoder = JointStateDecoder()
 
     def warm_up(self):
         """Derive from a scratch state once (the compiled kernels load), then forget it."""
@@ -509,11 +511,9 @@ class TfDerivation:
         return [self._plant_tf(t, js)]
 
     def _decode(self, data):
-        from rclpy.serialization import deserialize_message
-
-        from vla_biped.ros import messages as M
-
-        return deserialize_message(data, M.message_class('sensor_msgs/msg/JointState', 'rclpy'))
+        # the CDR read in place (wire.JointStateDecoder: the layout of the last one kept)
+        # -- an rclpy message of it cost more than the whole derivation
+        return self._js_decoder(data)
 
     def _plant_tf(self, t, js_data):
         from .plant_node import BASE, WORLD

@@ -252,6 +252,10 @@ COMMAND_TOPIC = '/effort_controller/commands'
 #: (a third reader alone takes a bare ping-pong to 0.65-0.87 of itself).  The batches are
 #: plumbing, never recorded; the embedded runtime records the topics themselves.
 LOCKSTEP_TOPICS: Tuple[str, ...] = ('/joint_states', COMMAND_TOPIC)
+#: ... and so do the contact forces (500 Hz, no reader in the graph but the recorder: as a
+#: reader it cost the plant two deliveries every 10 periods, just when the command is due)
+CONTACT_TOPICS: Tuple[str, ...] = ('/contact/left_foot', '/contact/right_foot')
+BATCHED_TOPICS: Tuple[str, ...] = LOCKSTEP_TOPICS + CONTACT_TOPICS
 BATCH_TYPE = 'std_msgs/msg/UInt8MultiArray'
 BATCH_PREFIX = '/vla_biped/batch'
 #: messages per batch (0.01 s of states at 5 kHz)
@@ -260,9 +264,9 @@ BATCH_QOS = QosProfile(depth=1, history='keep_all')
 
 
 def batch_topic(name: str) -> str:
-    """The batch topic of lockstep topic ``name`` (``/vla_biped/batch/joint_states``)."""
-    if name not in LOCKSTEP_TOPICS:
-        raise KeyError(f'{name} is not a lockstep topic {LOCKSTEP_TOPICS}')
+    """The batch topic of batched topic ``name`` (``/vla_biped/batch/joint_states``)."""
+    if name not in BATCHED_TOPICS:
+        raise KeyError(f'{name} is not a batched topic {BATCHED_TOPICS}')
     return BATCH_PREFIX + name
 
 
@@ -369,7 +373,8 @@ def markdown() -> str:
         out.append(f'| `{t.name}` | `{t.type}` | {", ".join(t.publishers)} | {subs} | '
                    f'{t.rate_text} | {t.qos_text} | {_cell(t.description)} |')
     out += ['', 'Every topic is recorded (the recorder subscribes to all of them; on rclpy '
-            '`/joint_states` and `/effort_controller/commands` through their batches, below).', '',
+            '`/joint_states`, `/effort_controller/commands` and `/contact/*` through their '
+            'batches, below).', '',
             '**Batches of the lockstep for the recorder (rclpy).** Fast DDS delivers a message '
             'once per matched reader inside `publish`, so a recorder reading the two per-period '
             'topics costs the lockstep\'s critical path a delivery per message (a third reader '
@@ -379,7 +384,11 @@ def markdown() -> str:
             'a state, the plant\'s wall time just after the publish (the recorder\'s time mark), '
             f'in batches of {BATCH_EVERY} ({", ".join(f"`{batch_topic(n)}`" for n in LOCKSTEP_TOPICS)}: '
             f'`{BATCH_TYPE}`, reliable KEEP_ALL; `vla_biped.nodes.wire.batch_cdr`) and at the end '
-            'of the run; the recorder writes those bytes, and subscribes to the two topics '
+            'of the run. The plant does the same with the contact forces (`/contact/*`, 500 Hz: '
+            'the graph has no other reader of them, and as their reader the recorder cost the '
+            'plant two deliveries every 10 periods, when the command is due; '
+            f'{", ".join(f"`{batch_topic(n)}`" for n in CONTACT_TOPICS)}, log time = the state '
+            'they follow). The recorder writes those bytes, and subscribes to the topics '
             'themselves only with `recorder:lockstep_batches:=false` (a graph whose writers send '
             'no batches; the same bag, as tested). The batch topics are plumbing: never recorded, '
             'and absent on the embedded runtime, whose recorder taps every message.', '',

@@ -572,6 +572,15 @@ def float64_array_cdr(data, dims: Sequence[tuple]) -> bytes:
     return b''.join((_ENC, pre, head, a.tobytes()))
 
 
+def wrench_stamped_cdr(ns: int, frame_id: str, force, torque=(0.0, 0.0, 0.0)) -> bytes:
+    """CDR of a geometry_msgs/WrenchStamped stamped ``ns`` (``ser_wrench_stamped`` of
+    ``Wire.wrench_stamped``'s message, byte for byte)."""
+    ns = int(ns)
+    return b''.join((_ENC, _P_TIME(ns // 1_000_000_000, ns % 1_000_000_000), _stamped_prefix(frame_id),
+                     _P_6D(float(force[0]), float(force[1]), float(force[2]), float(torque[0]),
+                           float(torque[1]), float(torque[2]))))
+
+
 def clock_cdr(ns: int) -> bytes:
     ns = int(ns)
     return _ENC + _P_TIME(ns // 1_000_000_000, ns % 1_000_000_000)
@@ -710,9 +719,10 @@ def batch_entries(data) -> List[tuple]:
 
 
 class BatchWriter:
-    """What one lockstep writer (the plant's state, the controller's command) also sends
-    the recorder: its messages' CDR with their log times, in one batch message every
-    ``every`` messages (:func:`batch_cdr`) and at :meth:`flush`."""
+    """What one writer of a batched topic (``topics.BATCHED_TOPICS``: the plant's state and
+    contact forces, the controller's command) also sends the recorder: its messages' CDR
+    with their log times, in one batch message every ``every`` messages
+    (:func:`batch_cdr`) and at :meth:`flush`."""
 
     def __init__(self, publisher, every: int):
         self.pub = publisher
@@ -753,5 +763,6 @@ def serialize(msg, type_name: str) -> bytes:
 
 
 __all__ = ['Wire', 'SERIALIZERS', 'serialize', 'joint_state_cdr', 'float64_array_cdr', 'clock_cdr',
+           'wrench_stamped_cdr',
            'batch_cdr', 'batch_entries', 'BatchWriter',
            'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrError']
