@@ -13,19 +13,14 @@ from biped_sim.plant import Plant
 from vla_biped.nodes import topics as T
 from vla_biped.nodes.controller_period import ControllerArgs, controller_period
 from vla_biped.nodes.plant_node import TreeInfo, state_coordinates
-from vla_biped.nodes.plant_period import PeriodArgs, plant_period
+from vla_biped.nodes.plant_period import period_args, plant_period
 
 NJ = len(T.JOINT_NAMES)
 NS = len(T.STATE_JOINT_NAMES)
 
 
 def _period_args(pl, info, ws, WR, Wp, log, log_n, fields):
-    rec = pl.kernel_buffers()
-    return PeriodArgs(kt=pl.kt, geo=pl.geo, hs=rec.hs, sc=rec.sc, perm=info.perm, sgn=info.sgn,
-                      tau=np.zeros(pl.tree.n), ws=ws, WR=WR, Wp=Wp,
-                      head_body=np.int64(info.head_body), head_off=info.head_off,
-                      support_right=pl.root.side == 'right', W_p_root=pl.W_p_root, log=log,
-                      log_n=log_n, dt=pl.dt_ns * 1e-9, fields=fields)
+    return period_args(pl, info, ws=ws, WR=WR, Wp=Wp, log=log, log_n=log_n, fields=fields)
 
 
 def test_plant_period_is_the_python_period_bit_for_bit(model):

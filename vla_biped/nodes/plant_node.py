@@ -53,7 +53,7 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
-from .plant_period import PeriodArgs, plant_period
+from .plant_period import PeriodArgs, period_args, plant_period
 from .wire import (BatchWriter, CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr,
                    wrench_stamped_cdr)
 
@@ -426,13 +426,9 @@ class PlantNode(NodeBase):
         rec = pl.kernel_buffers()
         if (a is None or a.hs is not rec.hs or a.sc is not rec.sc or a.kt is not pl.kt
                 or a.geo is not pl.geo or a.W_p_root is not pl.W_p_root):
-            info = self._info(pl.tree)
-            a = self._pargs = PeriodArgs(
-                kt=pl.kt, geo=pl.geo, hs=rec.hs, sc=rec.sc, perm=info.perm, sgn=info.sgn,
-                tau=np.zeros(pl.tree.n), ws=self._ws, WR=self._WR, Wp=self._Wp,
-                head_body=np.int64(info.head_body), head_off=info.head_off,
-                support_right=pl.root.side == 'right', W_p_root=pl.W_p_root, log=self.log,
-                log_n=self._log_n, dt=self.dt_ns * 1e-9, fields=self._fields)
+            a = self._pargs = period_args(pl, self._info(pl.tree), ws=self._ws, WR=self._WR,
+                                          Wp=self._Wp, log=self.log, log_n=self._log_n,
+                                          fields=self._fields)
         return a
 
     _pargs = None
@@ -599,10 +595,13 @@ class PlantNode(NodeBase):
         if final:
             self._finish(final)
 
+    def _batches(self) -> List[BatchWriter]:
+        """rclpy: the plant's batch writers (the state's, the contact forces'); else none."""
+        return [] if self._batch is None else [self._batch, *self._contact_batches.values()]
+
     def _finish(self, reason: str):
-        for batch in [self._batch, *self._contact_batches.values()]:
-            if batch is not None:
-                batch.flush()
+        for batch in self._batches():
+            batch.flush()
         self.finished = True
         self.waiting = False
         self.end_reason = reason
@@ -718,7 +717,7 @@ class PlantNode(NodeBase):
         self._start_wall = self._last_report = time.monotonic()
         self._last_check = 0.0
         self._writers = {name: p._pub for name, p in self._pub.items()}
-        for batch in [self._batch, *self._contact_batches.values()]:
+        for batch in self._batches():
             self._writers[batch.pub.topic_name] = batch.pub._pub
         period = min(0.01, self.command_timeout_s / 4.0)
         self._timer = self.ros_node.create_timer(period, self._on_wall_timer,
@@ -734,12 +733,8 @@ class PlantNode(NodeBase):
         K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
         C.world_frames(scratch.kt, ws, WR, Wp)
         log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
-        rec = scratch.kernel_buffers()
-        a = PeriodArgs(kt=scratch.kt, geo=scratch.geo, hs=rec.hs, sc=rec.sc, perm=info.perm,
-                       sgn=info.sgn, tau=np.zeros(n), ws=ws, WR=WR, Wp=Wp,
-                       head_body=np.int64(info.head_body), head_off=info.head_off,
-                       support_right=scratch.root.side == 'right', W_p_root=scratch.W_p_root,
-                       log=log, log_n=cnt, dt=self.dt_ns * 1e-9, fields=np.zeros_like(self._fields))
+        a = period_args(scratch, info, ws=ws, WR=WR, Wp=Wp, log=log, log_n=cnt,
+                        fields=np.zeros_like(self._fields))
         code, used = plant_period(a, np.zeros(len(T.JOINT_NAMES)), np.int64(0))
         tau = a.tau
         scratch.finish_advance(code=code, used=used, tau=tau)
@@ -789,7 +784,7 @@ class PlantNode(NodeBase):
             else:
                 self.finished, self.end_reason, self.exit_status = True, 'interrupted', 130
                 return
-        for pub in list(self._pub.values()) + [b.pub for b in (self._batch, *self._contact_batches.values())]:
+        for pub in list(self._pub.values()) + [b.pub for b in self._batches()]:
             pub._pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _pub_count_ok(self) -> bool:

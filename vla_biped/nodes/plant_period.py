@@ -14,6 +14,7 @@ an exchange, a fall: :meth:`biped_sim.plant.Plant.finish_advance`) is left to it
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 from numba.experimental import structref
 
 from biped_sim import contact as C
@@ -43,6 +44,20 @@ def _new_period_args(*args):
 
 
 PeriodArgs._new = _new_period_args
+
+
+def period_args(plant, info, *, ws, WR, Wp, log, log_n, fields) -> PeriodArgs:
+    """The :class:`PeriodArgs` of ``plant`` (a ``biped_sim.plant.Plant``) as it stands: its
+    tree, records and root position, the tree's index map ``info``
+    (``plant_node.TreeInfo``), the caller's kinematics workspace ``ws`` and frames ``WR``,
+    ``Wp``, log ``log``/``log_n`` and ``/joint_states`` fields ``fields`` (3, 21); a torque
+    buffer of its own."""
+    rec = plant.kernel_buffers()
+    return PeriodArgs(kt=plant.kt, geo=plant.geo, hs=rec.hs, sc=rec.sc, perm=info.perm, sgn=info.sgn,
+                      tau=np.zeros(plant.tree.n), ws=ws, WR=WR, Wp=Wp, head_body=np.int64(info.head_body),
+                      head_off=info.head_off, support_right=plant.root.side == 'right',
+                      W_p_root=plant.W_p_root, log=log, log_n=log_n, dt=plant.dt_ns * 1e-9,
+                      fields=fields)
 
 
 @nb.njit(**_JIT)

@@ -464,12 +464,16 @@ def ser_pose_cov_stamped(m) -> bytes:
                      _P_7D(a.x, a.y, a.z, q.x, q.y, q.z, q.w), _f64_bytes(pc.covariance)))
 
 
+def _wrench_stamped(sec: int, nanosec: int, frame_id: str, fx, fy, fz, tx, ty, tz) -> bytes:
+    """CDR of a geometry_msgs/WrenchStamped from its fields."""
+    return b''.join((_ENC, _P_TIME(sec, nanosec), _stamped_prefix(frame_id),
+                     _P_6D(fx, fy, fz, tx, ty, tz)))
+
+
 def ser_wrench_stamped(m) -> bytes:
-    h = m.header
-    st = h.stamp
+    st = m.header.stamp
     f, t = m.wrench.force, m.wrench.torque
-    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), _stamped_prefix(h.frame_id),
-                     _P_6D(f.x, f.y, f.z, t.x, t.y, t.z)))
+    return _wrench_stamped(st.sec, st.nanosec, m.header.frame_id, f.x, f.y, f.z, t.x, t.y, t.z)
 
 
 def ser_point_stamped(m) -> bytes:
@@ -576,9 +580,9 @@ def wrench_stamped_cdr(ns: int, frame_id: str, force, torque=(0.0, 0.0, 0.0)) ->
     """CDR of a geometry_msgs/WrenchStamped stamped ``ns`` (``ser_wrench_stamped`` of
     ``Wire.wrench_stamped``'s message, byte for byte)."""
     ns = int(ns)
-    return b''.join((_ENC, _P_TIME(ns // 1_000_000_000, ns % 1_000_000_000), _stamped_prefix(frame_id),
-                     _P_6D(float(force[0]), float(force[1]), float(force[2]), float(torque[0]),
-                           float(torque[1]), float(torque[2]))))
+    return _wrench_stamped(ns // 1_000_000_000, ns % 1_000_000_000, frame_id, float(force[0]),
+                           float(force[1]), float(force[2]), float(torque[0]), float(torque[1]),
+                           float(torque[2]))
 
 
 def clock_cdr(ns: int) -> bytes:
