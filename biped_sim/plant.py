@@ -229,7 +229,8 @@ class Plant:
         root, q, qd, W_p_root = state if state is not None else initial_state(model)
         self.t_ns = 0
         self.events: list[Event] = []
-        self.books = EnergyBooks()
+        self._books = EnergyBooks()
+        self._books_stale = False
         self.fallen: FallInfo | None = None
         self.steps = 0
         self.exchange_times_ns: list[int] = []
@@ -468,9 +469,22 @@ class Plant:
         low = int(np.argmin(fr.W_p[2:, 2])) + 2
         return f"link {self.tree.body_names[low]} touched the floor"
 
+    @property
+    def books(self) -> EnergyBooks:
+        """The energy books at the current state (Eqs. 25-29: input and losses [J])."""
+        if self._books_stale:
+            self._take_books()
+        return self._books
+
     def _sync_books(self):
+        # the kernel's books changed: an EnergyBooks is made when next asked for (most
+        # periods' books are never read)
+        self._books_stale = True
+
+    def _take_books(self):
+        self._books_stale = False
         b = self._hs.books
-        self.books = EnergyBooks(input=b[C.B_INPUT], viscous=b[C.B_VISC], friction=b[C.B_FRIC],
+        self._books = EnergyBooks(input=b[C.B_INPUT], viscous=b[C.B_VISC], friction=b[C.B_FRIC],
                                  impact=b[C.B_IMPACT], stop_impact=b[C.B_STOPIMP],
                                  constraint_work=b[C.B_CON], stop_work=b[C.B_STOP])
 

@@ -248,6 +248,21 @@ def test_rclpy_cdr_in_and_out_of_the_lockstep():
         assert ref.header.frame_id == frame and (ref.wrench.force.x, ref.wrench.force.y,
                                                  ref.wrench.force.z) == tuple(f)
         assert ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec == t
+    # the ground truth's head pose, likewise
+    from geometry_msgs.msg import PoseStamped
+
+    from vla_biped.nodes.wire import pose_stamped_cdr, ser_pose_stamped
+    for frame in ('world', 'left_toe', ''):
+        p, q = rng.normal(size=3), rng.normal(size=4)
+        t = int(rng.integers(0, 2**40))
+        cdr = pose_stamped_cdr(t, frame, p, q)
+        assert cdr == ser_pose_stamped(emb.pose_stamped(t, frame, p, q))
+        ref = deserialize_message(cdr, PoseStamped)
+        o = ref.pose.orientation
+        assert ref.header.frame_id == frame and (ref.pose.position.x, ref.pose.position.y,
+                                                 ref.pose.position.z) == tuple(p)
+        assert (o.x, o.y, o.z, o.w) == tuple(q)
+        assert ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec == t
     with pytest.raises(CdrError):
         JointStateDecoder()(joint_state_cdr(0, 'x', ('a',), [1.0], [1.0], [1.0])[:-8])
     with pytest.raises(CdrError):

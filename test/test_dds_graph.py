@@ -111,6 +111,13 @@ def test_four_processes_run_the_walk(dds):
     assert dds['status'] == 0, '\n'.join(f'[{n}] {l}' for n, l in dds['lines'][-30:])
     assert any('every subscriber matched' in line for line in plant), plant
     assert any('run ended (duration) at t = 0.2000 s' in line for line in plant), plant
+    # most periods took the plant's fast path (PlantNode._quiet_period), which the bag and
+    # bit-identity checks below then cover: not the periods with decimated topics due or
+    # events (the free foot's scuffing), nor the first
+    import re
+    fast = [re.search(r'(\d+) of (\d+) periods on the fast path', line) for line in plant]
+    quiet, total = next((int(m.group(1)), int(m.group(2))) for m in fast if m)
+    assert total == 1000 and 0.5 * total < quiet < total
     # lockstep from the first period: no command ever came late
     assert not any('no torque command' in line for line in plant), plant
     # every node found the readers it waits for (none started on its startup timeout)

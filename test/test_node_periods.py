@@ -130,3 +130,61 @@ def test_period_args_are_one_record(model, field):
     a = _period_args(pl, info, K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3)),
                      np.zeros((4, L_LEN)), np.zeros(1, dtype=np.int64), fields)
     assert getattr(a, field) is (info.perm if field == 'perm' else fields)
+
+
+def test_quiet_period_is_plant_period_and_leaves_the_state_s_cdr(model):
+    """The rclpy plant's fast-path kernel (quiet_period) on the seeded scenario of the test
+    above: the same periods as plant_period bit for bit; quiet exactly where the period was
+    one whole advance with no event and the same contact mode, and then the CDR it leaves is
+    wire.joint_state_cdr of the state's fields, byte for byte; a command that is not finite
+    is refused before anything is done."""
+    from vla_biped.nodes.plant_period import Q_BAD, quiet_period
+    from vla_biped.nodes.wire import joint_state_cdr
+
+    rng = np.random.default_rng(7)
+    a_pl, b_pl = Plant(model), Plant(model)
+    n = a_pl.tree.n
+    cap = 4200
+    logs = [np.zeros((cap, L_LEN)) for _ in range(2)]
+    counts = [np.zeros(1, dtype=np.int64) for _ in range(2)]
+    fa, fb = np.zeros((3, NS)), np.zeros((3, NS))
+    bufs = [(K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3))) for _ in range(2)]
+    quiet_n = loud_n = refused = 0
+    for k in range(cap - 1):
+        if a_pl.fallen is not None:
+            break
+        cmd = rng.normal(size=NJ) * 15.0
+        aa = _period_args(a_pl, TreeInfo.of(a_pl.tree, 'head_top'), *bufs[0], logs[0], counts[0], fa)
+        code_a, used_a = plant_period(aa, cmd, np.int64(a_pl.t_ns))
+        tree = b_pl.tree
+        ab = _period_args(b_pl, TreeInfo.of(tree, 'head_top'), *bufs[1], logs[1], counts[1], fb)
+        if k % 97 == 5:
+            # a command with a NaN: refused, nothing touched
+            bad = cmd.copy()
+            bad[k % NJ] = np.nan
+            before = (b_pl.q.tobytes(), b_pl.qd.tobytes(), int(counts[1][0]), ab.cdr.tobytes())
+            assert quiet_period(ab, bad, np.int64(b_pl.t_ns)) == (Q_BAD, 0.0, False)
+            assert (b_pl.q.tobytes(), b_pl.qd.tobytes(), int(counts[1][0]), ab.cdr.tobytes()) == before
+            refused += 1
+        mode0 = b_pl.kernel_buffers().hs.mode.copy()
+        # the command as the node's decoder gives it: a read-only view of CDR bytes
+        view = np.frombuffer(cmd.tobytes(), dtype=np.float64)
+        code_b, used_b, quiet = quiet_period(ab, view, np.int64(b_pl.t_ns))
+        assert (code_a, used_a) == (code_b, used_b)
+        evn = int(b_pl.kernel_buffers().sc.evn[0])
+        same_mode = np.array_equal(b_pl.kernel_buffers().hs.mode, mode0)
+        assert quiet == (code_b == C.R_DONE and evn == 0 and same_mode)
+        for pl, args, code, used in ((a_pl, aa, code_a, used_a), (b_pl, ab, code_b, used_b)):
+            pl.finish_advance(code=code, used=used, tau=args.tau)
+        assert a_pl.q.tobytes() == b_pl.q.tobytes() and a_pl.qd.tobytes() == b_pl.qd.tobytes()
+        assert a_pl.events == b_pl.events and a_pl.books == b_pl.books
+        if quiet:
+            frame = T.frame_of(b_pl.root.side, b_pl.root.pivot)
+            assert ab.cdr.tobytes() == joint_state_cdr(b_pl.t_ns, frame, T.STATE_JOINT_NAMES,
+                                                       fb[0], fb[1], fb[2])
+            quiet_n += 1
+        else:
+            loud_n += 1
+    assert logs[0].tobytes() == logs[1].tobytes() and counts[0][0] == counts[1][0] > 100
+    assert a_pl.fallen == b_pl.fallen and b_pl.fallen is not None
+    assert quiet_n > 2000 and loud_n > 100 and refused > 10

@@ -385,6 +385,10 @@ def warmup(*, cfg) -> float:
     run_walk(WalkSpec(case=4, duration_s=0.03, vision=VisionSettings(mode="camera")), cfg=cfg)
     with tempfile.TemporaryDirectory() as d:
         walk_graph(WalkSpec(case=4, duration_s=dur), cfg=cfg, out_dir=Path(d), handle_signals=False)
+    # the rclpy plant's fast path (the embedded graph above does not take it)
+    from biped_sim.model import model_from_config
+    from vla_biped.nodes.plant_node import warm_up as warm_up_plant
+    warm_up_plant(model_from_config(cfg))
     return time.perf_counter() - t0
 
 

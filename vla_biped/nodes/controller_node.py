@@ -182,9 +182,8 @@ class ControllerNode(NodeBase):
         for t in T.subscribed_by('controller'):
             if t.name == '/joint_states' and self.runtime == RCLPY:
                 # the state as CDR, decoded by wire.JointStateDecoder (no rclpy message)
-                decode, on_js = JointStateDecoder(), self._on_joint_states
-                self.create_subscription(t.type, t.name, lambda cdr: on_js(decode(cdr)), t.qos,
-                                         raw=True)
+                self._decode_state = JointStateDecoder()
+                self.create_subscription(t.type, t.name, self._on_state_cdr, t.qos, raw=True)
                 continue
             # an ignored topic is taken as CDR (rclpy: no message is built of it)
             self.create_subscription(t.type, t.name, subs[t.name], t.qos,
@@ -372,6 +371,31 @@ class ControllerNode(NodeBase):
         self._t_state = _stamp(msg)
         self._try()
 
+    def _on_state_cdr(self, cdr: bytes):
+        """rclpy: a ``/joint_states`` as CDR.  On the fast path (``_fast``: ideal vision, a
+        command every period, the first command made, the same support frame) what
+        :meth:`_on_joint_states`, :meth:`_try`, :meth:`_command` and
+        :meth:`_publish_command` do of it, in less Python: the same command, the same CDR."""
+        js = self._decode_state(cdr)
+        st = js.header.stamp
+        t = st.sec * 1_000_000_000 + st.nanosec
+        fast = self._fast
+        if fast is None or js.header.frame_id != fast[0] or self.finished or t == self._last_cmd_t:
+            self._on_joint_states(js)
+            return
+        self._js, self._t_state, self._last_cmd_t = js, t, t
+        self._cur = fast[1]
+        a = fast[2]
+        controller_period(a, np.array(js.position, dtype=np.float64), t * 1e-9,
+                          self._free_floating)
+        self.commands += 1
+        cdr = fast[3] + a.cmd.tobytes()      # float64_array_cdr(a.cmd, _CMD_DIMS)
+        self._pub.publish(cdr)
+        self._batch.add(t, cdr)
+
+    #: the fast path's (frame id, tree, ControllerArgs, command CDR up to the data), or None
+    _fast = None
+
     # ---------------------------------------------------------------- control
     def _try(self):
         js, head = self._js, self._head
@@ -403,6 +427,10 @@ class ControllerNode(NodeBase):
             controller_period(a, np.array(js.position, dtype=np.float64), t * 1e-9,
                               self._free_floating)
             self._publish_command(t, a.cmd)
+            if self.runtime == RCLPY and self.control_period_ns == self.dt_ns:
+                # the next states of this frame take the fast path (_on_state_cdr)
+                prefix = float64_array_cdr(np.zeros(len(a.cmd)), _CMD_DIMS)[:-8 * len(a.cmd)]
+                self._fast = (frame, tr, a, prefix)
             return
         side = tr.root.side
         q = self._q

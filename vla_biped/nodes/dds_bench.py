@@ -9,8 +9,9 @@
   own figure for the run (simulated time over the wall time from t = 0 to the end, start-up
   and handshake not included).
 
-``biped bench --only dds`` measures both in one command, so their ratio is a like-for-like
-comparison on the same (loaded) machine.  Python here: ``python -m vla_biped.nodes.dds_bench
+``biped bench --only dds`` measures both in one command, alternating, three times each
+(:func:`dds_bench`), so their ratio is a like-for-like comparison on the same (loaded)
+machine.  Python here: ``python -m vla_biped.nodes.dds_bench
 pong N`` is the pong process.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -192,26 +194,41 @@ def graph_real_time_factor(duration_s: float = 0.5, *, record: bool = True,
     return found[-1]
 
 
-def dds_bench(quick: bool = False) -> dict:
-    """``biped bench`` figures: graph and ping-pong real-time factors, same command."""
+def dds_bench(quick: bool = False, pairs: Optional[int] = None) -> dict:
+    """``biped bench`` figures: graph and ping-pong real-time factors, same command.
+
+    The graph and the ping-pong run ``pairs`` times (default 3, ``quick`` 1), alternating,
+    and the figures are the medians: on these shared cores one run of either can fall by a
+    third for a second or two (seen: a graph at 0.42 between ping-pongs at 0.75), and a
+    ratio of two single runs then says more of the machine than of the graph.  The ratio
+    ``dds_graph_over_pingpong`` is the median of the pairs' ratios (each pair's two runs
+    next to each other in time); the pairs' own figures are reported too."""
     rounds = 1000 if quick else 5000
     dur = 0.2 if quick else 1.0
-    ping = pingpong_real_time_factor(rounds)
+    pairs = (1 if quick else 3) if pairs is None else int(pairs)
+    pings, graphs = [], []
+    for _ in range(pairs):
+        pings.append(pingpong_real_time_factor(rounds))
+        graphs.append(graph_real_time_factor(dur))
+    ratios = [g / p for g, p in zip(graphs, pings) if p > 0]
+    ping, graph = statistics.median(pings), statistics.median(graphs)
     ping_st = pingpong_real_time_factor(rounds, events=False)
     # a third process reading both topics: the least recording adds to the lockstep
     ping_rec = pingpong_real_time_factor(rounds, listener=True)
-    graph = graph_real_time_factor(dur)
     # the same graph without the recorder: what recording every topic costs the lockstep
     bare = graph_real_time_factor(dur, record=False)
     return {'dds_pingpong_real_time_factor': round(ping, 4),
             'dds_pingpong_single_threaded_real_time_factor': round(ping_st, 4),
             'dds_pingpong_listened_real_time_factor': round(ping_rec, 4),
             'dds_graph_real_time_factor': round(graph, 4),
-            'dds_graph_over_pingpong': round(graph / ping, 3) if ping > 0 else None,
+            'dds_graph_over_pingpong': round(statistics.median(ratios), 3) if ratios else None,
+            'dds_graph_over_pingpong_pairs': [round(r, 3) for r in ratios],
+            'dds_pingpong_pairs_real_time_factor': [round(x, 4) for x in pings],
+            'dds_graph_pairs_real_time_factor': [round(x, 4) for x in graphs],
             'dds_graph_no_recorder_real_time_factor': round(bare, 4),
             'dds_graph_no_recorder_over_pingpong': round(bare / ping, 3) if ping > 0 else None,
             'dds_graph_over_listened_pingpong': round(graph / ping_rec, 3) if ping_rec > 0 else None,
-            'dds_graph_duration_s': dur, 'dds_pingpong_rounds': rounds}
+            'dds_graph_duration_s': dur, 'dds_pingpong_rounds': rounds, 'dds_pairs': pairs}
 
 
 if __name__ == '__main__':   # pragma: no cover - the pong process

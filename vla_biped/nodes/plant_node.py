@@ -53,9 +53,9 @@ from biped_sim.tree import Root, other
 
 from . import topics as T
 from .handshake import pending, wait_for_parameter
-from .plant_period import PeriodArgs, period_args, plant_period
+from .plant_period import Q_BAD, PeriodArgs, period_args, plant_period, quiet_period
 from .wire import (BatchWriter, CdrError, Float64ArrayDecoder, Wire, clock_cdr, joint_state_cdr,
-                   wrench_stamped_cdr)
+                   pose_stamped_cdr, wrench_stamped_cdr)
 
 POLICIES = ('zero', 'hold')
 #: rclpy: how often the start handshake asks the graph whether every subscriber is matched [s]
@@ -146,6 +146,32 @@ class _Due(NamedTuple):
     contacts: bool
 
 
+def warm_up(model: Model, psi_point: str = 'head_top'):
+    """Load (or compile) the kernels a plant node's run calls: one step of a scratch plant
+    and one log row, through both the general path and the rclpy fast path
+    (``biped warmup`` runs it too, so that no process compiles during a start handshake)."""
+    scratch = Plant(model)
+    n = scratch.tree.n
+    info = TreeInfo.of(scratch.tree, psi_point)
+    WR, Wp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+    ws = K.workspace(n)
+    K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
+    C.world_frames(scratch.kt, ws, WR, Wp)
+    log, cnt = np.zeros((3, L_LEN)), np.zeros(1, dtype=np.int64)
+    a = period_args(scratch, info, ws=ws, WR=WR, Wp=Wp, log=log, log_n=cnt,
+                    fields=np.zeros((3, len(T.STATE_JOINT_NAMES))))
+    code, used = plant_period(a, np.zeros(len(T.JOINT_NAMES)), np.int64(0))
+    tau = a.tau
+    scratch.finish_advance(code=code, used=used, tau=tau)
+    # the fast path's kernel on a view of CDR bytes, as the command decoder gives it
+    cmd = np.frombuffer(np.zeros(len(T.JOINT_NAMES)).tobytes(), dtype=np.float64)
+    code, used, _ = quiet_period(a, cmd, np.int64(scratch.t_ns))
+    scratch.finish_advance(code=code, used=used, tau=tau)
+    scratch.step(tau=np.zeros(n))
+    scratch.contact_forces()
+    scratch.link_energies()
+
+
 def fall_end(plant) -> Optional[str]:
     """The ``run_end`` reason of a plant whose run ended before its duration ('fall', or
     'simulator_failure' when the simulator failed), or None."""
@@ -214,12 +240,17 @@ class PlantNode(NodeBase):
         self.energy_dec = _positive_int(self, 'energy_decimation', 500)
         self.clock_dec = _positive_int(self, 'clock_decimation', 50)
         self.gt_dec = _positive_int(self, 'ground_truth_decimation', 50)
+        # every decimation, and the periods of the books' check (Plant.check_books_if_due)
+        self._due_periods = (self.tf_dec, self.contact_dec, self.energy_dec, self.clock_dec,
+                             self.gt_dec,
+                             math.lcm(Plant.BOOK_CHECK_NS, self.dt_ns) // self.dt_ns)
 
         self.wait_for = wait_for_parameter(self)
         self.exit_status = 0
         self.wire = Wire(self.runtime)
         self._pub = {t.name: self.create_publisher(t.type, t.name, T.writer_qos(t))
                      for t in T.published_by('plant') if t.name != '/tf' or self.wire.has_tf}
+        self._pub_state = self._pub['/joint_states']
         if not self.wire.has_tf:
             self.get_logger().warning(
                 "tf2_msgs is not installed: the plant does not publish /tf (the recorder "
@@ -289,6 +320,7 @@ class PlantNode(NodeBase):
         self.stray_commands = 0
         self.bad_commands = 0
         self.commands = 0
+        self.quiet_periods = 0      # periods the rclpy fast path took (_quiet_period)
         self._timer = None
         self._start_wall = time.monotonic()
         if self.runtime == RCLPY:
@@ -415,8 +447,26 @@ class PlantNode(NodeBase):
             self._publish_contacts(t - self.dt_ns)
         if gt_due:
             head = point_world(WR, Wp, info.head_body, info.head_off, W)
+            quat = quat_from_matrix(WR[info.head_body])
+            # rclpy: the CDR itself (no message object on the way out of the period)
             pub['/head_pose/ground_truth'].publish(
-                w.pose_stamped(t, WORLD, head, quat_from_matrix(WR[info.head_body])))
+                pose_stamped_cdr(t, WORLD, head, quat) if self._raw
+                else w.pose_stamped(t, WORLD, head, quat))
+        self._quiet_until_k = self._next_due_k(k)
+
+    def _next_due_k(self, k: int) -> int:
+        """The first state after the state ``k`` that is due for more than ``/joint_states``
+        alone (a decimated topic, the books' check, the end of the run): the fast path
+        (:meth:`_quiet_period`) takes the periods before it.  0 where there is no fast path
+        (not rclpy, several periods per command, torques kept)."""
+        if not self._raw or self.control_steps != 1 or self.keep_torques:
+            return 0
+        nxt = (self.duration_ns - self.dt_ns) // self.dt_ns + 1
+        for d in self._due_periods:
+            nxt = min(nxt, (k // d + 1) * d)
+        return nxt
+
+    _quiet_until_k = 0
 
     def _period_args(self) -> PeriodArgs:
         """:class:`PeriodArgs` of the current support tree and plant records (made again
@@ -429,9 +479,12 @@ class PlantNode(NodeBase):
             a = self._pargs = period_args(pl, self._info(pl.tree), ws=self._ws, WR=self._WR,
                                           Wp=self._Wp, log=self.log, log_n=self._log_n,
                                           fields=self._fields)
+            self._pargs_tau, self._pargs_cdr = a.tau, a.cdr
         return a
 
     _pargs = None
+    _pargs_tau = None
+    _pargs_cdr = None
 
     def _state_fields(self, info: TreeInfo):
         """(frame id, position, velocity, effort) of ``/joint_states`` at the current state:
@@ -578,7 +631,13 @@ class PlantNode(NodeBase):
         # the torque map, the frames of the state, its log row and the period's first
         # advance in one compiled call (plant_period); the plant takes the period back
         code, used = plant_period(a, self._cmd, np.int64(t0))
-        tau = a.tau
+        self._after_period(code, used, t0, tree)
+
+    def _after_period(self, code: int, used: float, t0: int, tree):
+        """The period from ``t0`` on ``tree`` after its first advance (``code``, ``used``),
+        to the next state published."""
+        pl = self.plant
+        tau = self._pargs_tau
         self._frames_t, self._frames_tree = t0, tree
         if self.keep_torques:
             self.applied_torques.append(tau.copy())
@@ -594,6 +653,44 @@ class PlantNode(NodeBase):
         self.publish_state(final)
         if final:
             self._finish(final)
+
+    def _quiet_period(self, data: np.ndarray) -> bool:
+        """rclpy: the period under the command ``data`` (16 efforts, as decoded) on the fast
+        path, where it can be quiet: the next state due for nothing but ``/joint_states``
+        (``_quiet_until_k``) and the period one advance with no event (``quiet_period``);
+        what the general path (``_on_data``, ``_step_once``, ``publish_state``) does of such a
+        period, in less Python -- the same state, log and CDR.  Where the period turns out not
+        to be quiet it goes on with the general path; False (nothing done) where the command
+        is not finite or the next state is due for more."""
+        pl = self.plant
+        t0 = pl.t_ns
+        if t0 // self.dt_ns + 1 >= self._quiet_until_k or pl.pending_exchange:
+            return False
+        a = self._period_args()
+        code, used, quiet = quiet_period(a, data, np.int64(t0))
+        if code == Q_BAD:
+            return False
+        self.commands += 1
+        self._cmd = data.copy()
+        self._missed_in_row = 0
+        tree = pl.tree
+        if not quiet:
+            self.waiting = False
+            self._after_period(code, used, t0, tree)
+            self._continue()
+            return True
+        self._frames_t, self._frames_tree = t0, tree
+        self._applied = self._cmd
+        self._side_at_step = pl.root.side
+        pl.finish_advance(code=code, used=used, tau=self._pargs_tau)
+        t = pl.t_ns
+        self._fields_at = (t, tree)
+        self.quiet_periods += 1
+        cdr = self._pargs_cdr.tobytes()
+        self._pub_state.publish(cdr)
+        self._batch.add(t, cdr, time.time_ns())
+        self._wait_start = time.monotonic()
+        return True
 
     def _batches(self) -> List[BatchWriter]:
         """rclpy: the plant's batch writers (the state's, the contact forces'); else none."""
@@ -616,6 +713,8 @@ class PlantNode(NodeBase):
         if wall > 0:
             # from t = 0 (handshake and loading excluded): what biped bench reads
             msg += f'; {wall:.3f} s wall, real-time factor {pl.t_ns * 1e-9 / wall:.4f}'
+        if self._raw:
+            msg += f'; {self.quiet_periods} of {pl.t_ns // self.dt_ns} periods on the fast path'
         self.get_logger().info(msg)
         self.exit_status = EXIT_STATUS.get(reason, 1)
         # rclpy: run_node ends the process (after drain: every message delivered)
@@ -656,6 +755,8 @@ class PlantNode(NodeBase):
             self.bad_commands += 1
             self._event(1, 'bad_command', f'undecodable: {exc}', self.plant.t_ns,
                         self.plant.root.side)
+            return
+        if data.shape[0] == self._nj and self._quiet_period(data):
             return
         self._on_data(data)
 
@@ -724,23 +825,8 @@ class PlantNode(NodeBase):
                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _warm_up(self):
-        """One step of a scratch plant and one log row (the kernels the run calls)."""
-        scratch = Plant(self.model)
-        n = scratch.tree.n
-        info = TreeInfo.of(scratch.tree, self.psi_point)
-        WR, Wp = np.zeros((n, 3, 3)), np.zeros((n, 3))
-        ws = K.workspace(n)
-        K._joint_transforms(scratch.kt, scratch.q, ws.R, ws.ph)
-        C.world_frames(scratch.kt, ws, WR, Wp)
-        log, cnt = np.zeros((2, L_LEN)), np.zeros(1, dtype=np.int64)
-        a = period_args(scratch, info, ws=ws, WR=WR, Wp=Wp, log=log, log_n=cnt,
-                        fields=np.zeros_like(self._fields))
-        code, used = plant_period(a, np.zeros(len(T.JOINT_NAMES)), np.int64(0))
-        tau = a.tau
-        scratch.finish_advance(code=code, used=used, tau=tau)
-        scratch.step(tau=np.zeros(n))
-        scratch.contact_forces()
-        scratch.link_energies()
+        """The kernels the run calls, loaded (or compiled) now: :func:`warm_up`."""
+        warm_up(self.model, self.psi_point)
 
     def _on_wall_timer(self):
         if self.finished:

@@ -446,13 +446,18 @@ def ser_joint_state(m) -> bytes:
     return _joint_state(st.sec, st.nanosec, h.frame_id, tuple(m.name), m.position, m.velocity, m.effort)
 
 
+def _pose_stamped(sec: int, nanosec: int, frame_id: str, px, py, pz, qx, qy, qz, qw) -> bytes:
+    """CDR of a geometry_msgs/PoseStamped from its fields."""
+    return b''.join((_ENC, _P_TIME(sec, nanosec), _stamped_prefix(frame_id),
+                     _P_7D(px, py, pz, qx, qy, qz, qw)))
+
+
 def ser_pose_stamped(m) -> bytes:
     h = m.header
     st = h.stamp
     pose = m.pose
     a, q = pose.position, pose.orientation
-    return b''.join((_ENC, _P_TIME(st.sec, st.nanosec), _stamped_prefix(h.frame_id),
-                     _P_7D(a.x, a.y, a.z, q.x, q.y, q.z, q.w)))
+    return _pose_stamped(st.sec, st.nanosec, h.frame_id, a.x, a.y, a.z, q.x, q.y, q.z, q.w)
 
 
 def ser_pose_cov_stamped(m) -> bytes:
@@ -574,6 +579,16 @@ def float64_array_cdr(data, dims: Sequence[tuple]) -> bytes:
     a = np.ascontiguousarray(data, dtype='<f8')
     head, _ = _seq_head(len(a), pos)
     return b''.join((_ENC, pre, head, a.tobytes()))
+
+
+def pose_stamped_cdr(ns: int, frame_id: str, p, q) -> bytes:
+    """CDR of a geometry_msgs/PoseStamped stamped ``ns``, position ``p`` (3,), orientation
+    ``q`` (x, y, z, w) (``ser_pose_stamped`` of ``Wire.pose_stamped``'s message, byte for
+    byte)."""
+    ns = int(ns)
+    return _pose_stamped(ns // 1_000_000_000, ns % 1_000_000_000, frame_id, float(p[0]),
+                         float(p[1]), float(p[2]), float(q[0]), float(q[1]), float(q[2]),
+                         float(q[3]))
 
 
 def wrench_stamped_cdr(ns: int, frame_id: str, force, torque=(0.0, 0.0, 0.0)) -> bytes:
@@ -769,4 +784,4 @@ def serialize(msg, type_name: str) -> bytes:
 __all__ = ['Wire', 'SERIALIZERS', 'serialize', 'joint_state_cdr', 'float64_array_cdr', 'clock_cdr',
            'wrench_stamped_cdr',
            'batch_cdr', 'batch_entries', 'BatchWriter',
-           'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrError']
+           'pose_stamped_cdr', 'JointStateDecoder', 'JointStateView', 'Float64ArrayDecoder', 'CdrError']
