@@ -23,17 +23,20 @@ def _period_args(pl, info, ws, WR, Wp, log, log_n, fields):
     return period_args(pl, info, ws=ws, WR=WR, Wp=Wp, log=log, log_n=log_n, fields=fields)
 
 
+def _twin_plants(model, cap: int = 4200):
+    """The seeded scenario's generator, two plants at the start and a log each (cap rows)."""
+    logs = [np.zeros((cap, L_LEN)) for _ in range(2)]
+    counts = [np.zeros(1, dtype=np.int64) for _ in range(2)]
+    return np.random.default_rng(7), Plant(model), Plant(model), cap, logs, counts
+
+
 def test_plant_period_is_the_python_period_bit_for_bit(model):
     """Seeded random commands until the robot falls (0.81 s: an exchange, repivots,
     slips, touchdowns on the way): every log row, state, event and book of plant_period +
     Plant.finish_advance equal Plant.step's, and the /joint_states fields it leaves equal the
     node's numpy formula."""
-    rng = np.random.default_rng(7)
-    a_pl, b_pl = Plant(model), Plant(model)
+    rng, a_pl, b_pl, cap, logs, counts = _twin_plants(model)
     n = a_pl.tree.n
-    cap = 4200
-    logs = [np.zeros((cap, L_LEN)) for _ in range(2)]
-    counts = [np.zeros(1, dtype=np.int64) for _ in range(2)]
     ws_a, ws_b = K.workspace(n), K.workspace(n)
     WR_a, Wp_a = np.zeros((n, 3, 3)), np.zeros((n, 3))
     WR_b, Wp_b = np.zeros((n, 3, 3)), np.zeros((n, 3))
@@ -141,12 +144,8 @@ def test_quiet_period_is_plant_period_and_leaves_the_state_s_cdr(model):
     from vla_biped.nodes.plant_period import Q_BAD, quiet_period
     from vla_biped.nodes.wire import joint_state_cdr
 
-    rng = np.random.default_rng(7)
-    a_pl, b_pl = Plant(model), Plant(model)
+    rng, a_pl, b_pl, cap, logs, counts = _twin_plants(model)
     n = a_pl.tree.n
-    cap = 4200
-    logs = [np.zeros((cap, L_LEN)) for _ in range(2)]
-    counts = [np.zeros(1, dtype=np.int64) for _ in range(2)]
     fa, fb = np.zeros((3, NS)), np.zeros((3, NS))
     bufs = [(K.workspace(n), np.zeros((n, 3, 3)), np.zeros((n, 3))) for _ in range(2)]
     quiet_n = loud_n = refused = 0
