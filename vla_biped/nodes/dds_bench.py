@@ -33,14 +33,23 @@ PERIOD_S = 2e-4
 _NJ = 16
 
 
-def _pong(rounds: int, events: bool = True) -> int:
+def _depth(listened: bool) -> int:
+    """The writers' history: with a listener, the nodes' (``topics.WRITER_DEPTH``), so that a
+    listener behind by a few rounds on loaded cores loses nothing, as the recorder does not;
+    the lockstep reader alone is never more than one behind."""
+    from .topics import WRITER_DEPTH
+
+    return WRITER_DEPTH if listened else 10
+
+
+def _pong(rounds: int, events: bool = True, listened: bool = False) -> int:
     import rclpy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
     rclpy.init()
     node = rclpy.create_node('bench_pong')
-    out = node.create_publisher(Float64MultiArray, '/bench/command', 10)
+    out = node.create_publisher(Float64MultiArray, '/bench/command', _depth(listened))
     n = [0]
 
     def on_state(msg):
@@ -105,7 +114,7 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
     env = ros_env(env)
     warm = 50
     pong = subprocess.Popen([sys.executable, '-m', 'vla_biped.nodes.dds_bench', 'pong',
-                             str(rounds + warm), str(int(events))], env=env,
+                             str(rounds + warm), str(int(events)), str(int(listener))], env=env,
                             stdin=subprocess.DEVNULL)
     listen = None
     if listener:
@@ -116,7 +125,7 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
     rclpy.init()
     node = rclpy.create_node('bench_ping')
     try:
-        pub = node.create_publisher(JointState, '/bench/state', 10)
+        pub = node.create_publisher(JointState, '/bench/state', _depth(listener))
         got = [0]
         node.create_subscription(Float64MultiArray, '/bench/command',
                                  lambda m: got.__setitem__(0, got[0] + 1), 10)
@@ -232,8 +241,9 @@ def dds_bench(quick: bool = False, pairs: Optional[int] = None) -> dict:
 
 
 if __name__ == '__main__':   # pragma: no cover - the pong process
-    if len(sys.argv) == 4 and sys.argv[1] == 'pong':
-        raise SystemExit(_pong(int(sys.argv[2]), bool(int(sys.argv[3]))))
+    if len(sys.argv) == 5 and sys.argv[1] == 'pong':
+        raise SystemExit(_pong(int(sys.argv[2]), bool(int(sys.argv[3])), bool(int(sys.argv[4]))))
     if len(sys.argv) == 3 and sys.argv[1] == 'listen':
         raise SystemExit(_listen(int(sys.argv[2])))
-    raise SystemExit('usage: python -m vla_biped.nodes.dds_bench pong ROUNDS EVENTS(0|1) | listen MESSAGES')
+    raise SystemExit('usage: python -m vla_biped.nodes.dds_bench pong ROUNDS EVENTS(0|1) LISTENED(0|1) | '
+                     'listen MESSAGES')
