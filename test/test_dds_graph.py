@@ -127,8 +127,10 @@ def test_four_processes_run_the_walk(dds):
 
 def test_every_message_of_every_topic_is_recorded(dds):
     real, ref = dds['real'], dds['refmsgs']
-    for name in T.TOPIC_BY_NAME:
-        assert len(real[name]) == len(ref[name]), name
+    # every count is checked before the test fails, so that a failure names every topic off
+    off = {name: (len(real[name]), len(ref[name])) for name in T.TOPIC_BY_NAME
+           if len(real[name]) != len(ref[name])}
+    assert not off, f'(recorded, in process) counts that differ: {off}'
     # a 0.2 s walk has no support exchange (the first comes after more than 1.5 s of case
     # 4): every other topic carries messages
     assert [n for n in T.TOPIC_BY_NAME if not real[n]] == ['/gait/exchange_state']
