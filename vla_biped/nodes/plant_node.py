@@ -16,6 +16,11 @@ A thin adapter over :class:`biped_sim.plant.Plant`: no physics here.  Per sampli
 3. appends the closed-loop log row of the period (``biped_sim.log.log_step``, exactly
    as the in-process loop does) and advances one period with ``Plant.step(tau=...)``.
 
+On rclpy most periods take a fast path (:meth:`PlantNode._quiet_period`): where the next
+state is due for nothing but ``/joint_states`` and the period is one advance with no event,
+one compiled call (``plant_period.quiet_period``) goes from the command's CDR to the next
+state's CDR -- the same state, log row and bytes as steps 1-3, with their Python left out.
+
 Command timeout (wall clock, ``command_timeout_s``): the plant applies ``timeout_policy``
 (``zero`` torque or ``hold`` the last command) for that control period, publishes a
 ``command_timeout`` status (WARN) on ``/gait/events`` and logs a warning; after
