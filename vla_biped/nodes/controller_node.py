@@ -388,10 +388,7 @@ class ControllerNode(NodeBase):
         a = fast[2]
         controller_period(a, np.array(js.position, dtype=np.float64), t * 1e-9,
                           self._free_floating)
-        self.commands += 1
-        cdr = fast[3] + a.cmd.tobytes()      # float64_array_cdr(a.cmd, _CMD_DIMS)
-        self._pub.publish(cdr)
-        self._batch.add(t, cdr)
+        self._publish_cdr(t, fast[3] + a.cmd.tobytes())   # float64_array_cdr(a.cmd, _CMD_DIMS)
 
     #: the fast path's (frame id, tree, ControllerArgs, command CDR up to the data), or None
     _fast = None
@@ -455,14 +452,19 @@ class ControllerNode(NodeBase):
         self._publish_command(t, tr.sgn * tau[tr.perm])
 
     def _publish_command(self, t: int, cmd: np.ndarray):
-        self.commands += 1
         if self.runtime == RCLPY:      # the CDR itself (wire.float64_array_cdr)
-            cdr = float64_array_cdr(cmd, _CMD_DIMS)
-            self._pub.publish(cdr)
-            self._batch.add(t, cdr)
+            self._publish_cdr(t, float64_array_cdr(cmd, _CMD_DIMS))
         else:
+            self.commands += 1
             # embedded messages share their arrays: each command its own
             self._pub.publish(self.wire.float64_array(cmd.copy(), _CMD_DIMS))
+
+    def _publish_cdr(self, t: int, cdr: bytes):
+        """rclpy: publish the command CDR ``cdr`` for the state ``t`` [ns] (and batch it for
+        the recorder)."""
+        self.commands += 1
+        self._pub.publish(cdr)
+        self._batch.add(t, cdr)
 
     def _controller_args(self, tr: _Tree) -> ControllerArgs:
         """The :class:`ControllerArgs` of the tree ``tr`` (ideal vision: ``core`` without

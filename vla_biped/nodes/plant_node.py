@@ -642,6 +642,19 @@ class PlantNode(NodeBase):
         """The period from ``t0`` on ``tree`` after its first advance (``code``, ``used``),
         to the next state published."""
         pl = self.plant
+        self._take_period(code, used, t0, tree)
+        pl.check_books_if_due()
+        final = fall_end(pl)
+        if final is None and pl.t_ns + self.dt_ns > self.duration_ns:
+            final = 'duration'
+        self.publish_state(final)
+        if final:
+            self._finish(final)
+
+    def _take_period(self, code: int, used: float, t0: int, tree):
+        """What the node keeps of the period from ``t0`` on ``tree`` (the frames, the applied
+        command, the support side), and the plant's take of it after its first advance."""
+        pl = self.plant
         tau = self._pargs_tau
         self._frames_t, self._frames_tree = t0, tree
         if self.keep_torques:
@@ -651,13 +664,12 @@ class PlantNode(NodeBase):
         pl.finish_advance(code=code, used=used, tau=tau)
         # the state's /joint_states fields as plant_period left them, if the tree stood
         self._fields_at = (pl.t_ns, tree) if code == C.R_DONE and pl.tree is tree else None
-        pl.check_books_if_due()
-        final = fall_end(pl)
-        if final is None and pl.t_ns + self.dt_ns > self.duration_ns:
-            final = 'duration'
-        self.publish_state(final)
-        if final:
-            self._finish(final)
+
+    def _accept(self, data: np.ndarray):
+        """A valid command ``data`` (16 efforts) becomes the held one."""
+        self.commands += 1
+        self._cmd = data.copy()
+        self._missed_in_row = 0
 
     def _quiet_period(self, data: np.ndarray) -> bool:
         """rclpy: the period under the command ``data`` (16 efforts, as decoded) on the fast
@@ -675,21 +687,15 @@ class PlantNode(NodeBase):
         code, used, quiet = quiet_period(a, data, np.int64(t0))
         if code == Q_BAD:
             return False
-        self.commands += 1
-        self._cmd = data.copy()
-        self._missed_in_row = 0
+        self._accept(data)
         tree = pl.tree
         if not quiet:
             self.waiting = False
             self._after_period(code, used, t0, tree)
             self._continue()
             return True
-        self._frames_t, self._frames_tree = t0, tree
-        self._applied = self._cmd
-        self._side_at_step = pl.root.side
-        pl.finish_advance(code=code, used=used, tau=self._pargs_tau)
+        self._take_period(code, used, t0, tree)
         t = pl.t_ns
-        self._fields_at = (t, tree)
         self.quiet_periods += 1
         cdr = self._pargs_cdr.tobytes()
         self._pub_state.publish(cdr)
@@ -778,10 +784,8 @@ class PlantNode(NodeBase):
                         f'{bool(np.all(np.isfinite(data)))}', self.plant.t_ns,
                         self.plant.root.side)
             return
-        self.commands += 1
-        self._cmd = data.copy()
+        self._accept(data)
         self.waiting = False
-        self._missed_in_row = 0
         self._step_once()
         self._continue()
 

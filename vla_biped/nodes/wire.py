@@ -585,10 +585,9 @@ def pose_stamped_cdr(ns: int, frame_id: str, p, q) -> bytes:
     """CDR of a geometry_msgs/PoseStamped stamped ``ns``, position ``p`` (3,), orientation
     ``q`` (x, y, z, w) (``ser_pose_stamped`` of ``Wire.pose_stamped``'s message, byte for
     byte)."""
-    ns = int(ns)
-    return _pose_stamped(ns // 1_000_000_000, ns % 1_000_000_000, frame_id, float(p[0]),
-                         float(p[1]), float(p[2]), float(q[0]), float(q[1]), float(q[2]),
-                         float(q[3]))
+    sec, nanosec = _split_ns(ns)
+    return _pose_stamped(sec, nanosec, frame_id, float(p[0]), float(p[1]), float(p[2]),
+                         float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 def wrench_stamped_cdr(ns: int, frame_id: str, force, torque=(0.0, 0.0, 0.0)) -> bytes:
