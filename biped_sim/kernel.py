@@ -110,7 +110,7 @@ class _WorkType(_RecordType):
 
 
 _record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity")
-_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked")
+_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc")
 
 
 @nb.njit(cache=True)
@@ -150,7 +150,8 @@ def workspace(n: int) -> Work:
                 f=z((n, 3)), nn=z((n, 3)), Ic=z((n, 3, 3)), hc=z((n, 3)), mc=z(n), T=z((3, 3)),
                 M=z((n, n)), ar=z(n), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
                 kq=z((4, n)), kv=z((4, n)), pk=z((4, 2)), qs=z(n), qds=z(n),
-                locked=np.zeros(n, dtype=np.bool_))
+                locked=np.zeros(n, dtype=np.bool_), Sw=z((n, 6)), lp=np.zeros(n, dtype=np.int64),
+                loc=np.zeros(n, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- small helpers

@@ -25,7 +25,7 @@ import numpy as np
 
 from . import contact as C
 from . import kernel as K
-from .energy import link_energies
+from .energy import link_energies_packed
 from .errors import BipedSimError, ConfigError, StateError
 from .kinematics import forward_kinematics, point_position
 from .model import Model
@@ -246,6 +246,7 @@ class Plant:
         self._pending_exchange = False
         self._event_fields: dict = {}       # _decode_event's (kind, arg, root) -> fields
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
+        self._per_root: dict = {}           # _set_root's (kt, geo, scratch) of each root met
         self._set_root(root, q, qd, W_p_root)
         # the airborne rule counts from the start too: the free foot must first clear the floor
         f = other(root.side)
@@ -259,11 +260,21 @@ class Plant:
     def _set_root(self, root: Root, q, qd, W_p_root):
         self.root = root
         self.tree = self.model.tree(root)
-        self.kt = K.pack(self.tree)
-        # the step-size control's counts are kept over the run (one array across trees)
-        self._sc = self._sc._replace(ws=K.workspace(self.tree.n),
-                                     cw=C.cworkspace(self.tree.n)._replace(stats=self._sc.cw.stats))
-        self.geo = make_geo(self.model, self.tree, self.stops)
+        got = self._per_root.get(root)
+        if got is None:
+            # made once per root (a walk meets four): making a record costs 0.1-0.2 ms (its
+            # compiled constructor is typed in Python), five of them at every exchange
+            # and repivot otherwise; the step-size control's counts are kept over the run
+            # (one array across trees)
+            sc = self._sc._replace(ws=K.workspace(self.tree.n),
+                                   cw=C.cworkspace(self.tree.n)._replace(stats=self._sc.cw.stats))
+            got = self._per_root[root] = (K.pack(self.tree), make_geo(self.model, self.tree, self.stops), sc)
+        else:
+            # the frames and event values a kept workspace caches are of its last state
+            # (compared by coordinates, not by time): forget them
+            got[2].cw.fvalid[0] = 0
+            got[2].cw.gvalid[0] = 0
+        self.kt, self.geo, self._sc = got
         self.q = np.ascontiguousarray(q, dtype=float).copy()
         self.qd = np.ascontiguousarray(qd, dtype=float).copy()
         self.W_p_root = np.array(W_p_root, dtype=float)
@@ -342,7 +353,7 @@ class Plant:
                 "free_toe_tangential": F[C.F_LT], "free_heel_tangential": F[C.F_LT + 1]}
 
     def link_energies(self):
-        return link_energies(self.tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+        return link_energies_packed(self.kt, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
 
     def mechanical_energy(self) -> float:
         return self.link_energies().E_Q

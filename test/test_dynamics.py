@@ -164,3 +164,21 @@ def test_locked_coordinates_do_not_move(tree, rng):
     r = d.step(q=q, qd=qd, tau=np.zeros(18), dt=2e-4, locked=LOCK_SURFACE, n_steps=100)
     assert r.q[0] == q[0] and r.q[1] == q[1]
     assert not np.allclose(r.q[2:], q[2:])
+
+
+@pytest.mark.parametrize("root", ALL_ROOTS, ids=str)
+def test_compiled_link_energies_are_the_readable_ones(model, root, rng):
+    """The plant's books and /energy take the compiled energies (biped_sim.energy.
+    link_energies_packed): every link's E_p, E_k, E_v as the numpy form gives them."""
+    from biped_sim import kernel as K
+    from biped_sim.energy import link_energies_packed
+    tree = model.tree(root)
+    kt = K.pack(tree)
+    for _ in range(5):
+        q, qd = random_state(rng)
+        W = rng.normal(size=3)
+        a = link_energies(tree, q=q, qd=qd, W_p_root=W)
+        b = link_energies_packed(kt, q=q, qd=qd, W_p_root=W)
+        for x, y in ((a.E_p_links, b.E_p_links), (a.E_k_links, b.E_k_links), (a.E_v_links, b.E_v_links)):
+            np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12)
+        assert b.E_Q == pytest.approx(a.E_Q, rel=1e-13)

@@ -44,25 +44,35 @@ def frames_at(kt, q, ws, cw):
 
 @nb.njit(**_JIT)
 def world_frames(kt, ws, WR, Wp):
-    """World rotation/origin of every body (root frame at the origin), from ws.R, ws.ph."""
+    """World rotation/origin of every body (root frame at the origin), from ws.R, ws.ph.
+
+    Written out (the products summed in index order, as a loop over k would): the same
+    numbers as the loop form at about half its time."""
+    world_from_joints(kt, ws.R, ws.ph, WR, Wp)
+
+
+@nb.njit(**_JIT)
+def world_from_joints(kt, R, ph, WR, Wp):
+    """:func:`world_frames` from the joint transforms R (n, 3, 3), ph (n, 3) given as arrays."""
     n = kt.mass.shape[0]
     for i in range(n):
         p = kt.parent[i]
         if p < 0:
             for r in range(3):
                 for c in range(3):
-                    WR[i, r, c] = ws.R[i, r, c]
-                Wp[i, r] = ws.ph[i, r]
+                    WR[i, r, c] = R[i, r, c]
+                Wp[i, r] = ph[i, r]
         else:
+            b00, b01, b02 = R[i, 0, 0], R[i, 0, 1], R[i, 0, 2]
+            b10, b11, b12 = R[i, 1, 0], R[i, 1, 1], R[i, 1, 2]
+            b20, b21, b22 = R[i, 2, 0], R[i, 2, 1], R[i, 2, 2]
+            x0, x1, x2 = ph[i, 0], ph[i, 1], ph[i, 2]
             for r in range(3):
-                acc = 0.0
-                for c in range(3):
-                    s = 0.0
-                    for k in range(3):
-                        s += WR[p, r, k] * ws.R[i, k, c]
-                    WR[i, r, c] = s
-                    acc += WR[p, r, c] * ws.ph[i, c]
-                Wp[i, r] = Wp[p, r] + acc
+                a0, a1, a2 = WR[p, r, 0], WR[p, r, 1], WR[p, r, 2]
+                WR[i, r, 0] = a0 * b00 + a1 * b10 + a2 * b20
+                WR[i, r, 1] = a0 * b01 + a1 * b11 + a2 * b21
+                WR[i, r, 2] = a0 * b02 + a1 * b12 + a2 * b22
+                Wp[i, r] = Wp[p, r] + (a0 * x0 + a1 * x1 + a2 * x2)
 
 
 @nb.njit(**_JIT)

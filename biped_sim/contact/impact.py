@@ -7,7 +7,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..kernel import _JIT, _chol, _chol_solve, _mass_matrix
+from ..crba import mass_matrix_world
+from ..kernel import _JIT
+from ..ltl import ltl, ltl_solve
 from .frames import _point_vel, _point_zv, frames_at, point_jac_row, point_world
 from .layout import (A_CHKZV, A_VROW, AIR, B_IMPACT, B_STOPIMP, EV_SUP_STICK, FS_ANCHOR, FS_ROOTZ, LOCK_Y1,
                      M_AP, M_CH, M_CT, M_FS, M_FT, M_HOLD, M_Q1, M_SLIPBLOCK, M_STOP, M_Y1, NO_LOCK, NO_POINT,
@@ -35,12 +37,12 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
     nf = free_set(mode, n, free_buf)
     free = free_buf[:nf]
     frames_at(kt, q, ws, cw)
-    _mass_matrix(kt, ws)
+    mass_matrix_world(kt, cw.WR, cw.Wp, ws)
     KE0 = 0.0
     for i in range(n):
         for j in range(n):
             KE0 += 0.5 * qd[i] * ws.M[i, j] * qd[j]
-    if not _chol(ws.M, free, ws.L):
+    if not ltl(kt, ws.M, free, ws):
         return -1
     any_contact = mode[M_CT] == 1 or mode[M_CH] == 1 or new_pt >= 0
     want_stick = stick_attempt > 0 or (new_pt >= 0 and not (mode[M_CT] == 1 or mode[M_CH] == 1)) \
@@ -72,7 +74,7 @@ def impact(kt, geo, q, qd, mode, fs, new_pt, lock_coord, new_stop, stick_attempt
             cw.rows_pt[m] = -1
             m += 1
         for r in range(m):
-            _chol_solve(ws.L, free, cw.G[r], ws.y, cw.X[1 + r])
+            ltl_solve(ws, free, cw.G[r], cw.X[1 + r])
         for r in range(m):
             v = 0.0
             for j in range(n):

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import numba as nb
 
-from ..kernel import _JIT, _bias, _chol, _chol_solve, _mass_matrix
+from ..crba import mass_matrix_world
+from ..kernel import _JIT, _bias
+from ..ltl import ltl, ltl_solve
 from .frames import _point_vel, frames_at, point_bias_acc, point_jac_row, point_world
 from .layout import (A_RWP, F_FSLIPC, F_FSUP, F_LEN, F_LN, F_LT, F_NHEEL, F_NSUP, F_NTOE, F_PCON, F_PFRIC, F_PSTOP,
                      F_SLIPC, F_STOP, F_TAU1, FS_ANCHOR, FS_ROOTZ, M_AP, M_CH, M_CT, M_FS, M_FT, M_Q1, M_SS,
@@ -143,7 +145,7 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     free = free_buf[:nf]
     frames_at(kt, q, ws, cw)
     _bias(kt, q, qd, 1.0, ws)
-    _mass_matrix(kt, ws)
+    mass_matrix_world(kt, cw.WR, cw.Wp, ws)
     F = cw.forces
     for i in range(F_LEN):
         F[i] = 0.0
@@ -152,20 +154,20 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
         m = _assemble_rows(kt, geo, q, mode, fs, ws, cw, True, False, NO_POINT, NO_STOP)
     alpha = geo.alpha
     sup_slip = mode[M_Y1] == 1
-    if not _chol(ws.M, free, ws.L):
+    if not ltl(kt, ws.M, free, ws):
         return False
     rhs = ws.rhs
     for i in range(n):
         rhs[i] = tau[i] - ws.b[i] - kt.damping[i] * qd[i]
     p_spring = stop_forces(geo, q, qd, rhs, F)
-    _chol_solve(ws.L, free, rhs, ws.y, cw.X[0])
+    ltl_solve(ws, free, rhs, cw.X[0])
     for r in range(m):
-        _chol_solve(ws.L, free, cw.G[r], ws.y, cw.X[1 + r])
+        ltl_solve(ws, free, cw.G[r], cw.X[1 + r])
     if sup_slip:
         for j in range(n):
             cw.G[m, j] = 0.0
         cw.G[m, 0] = -geo.mu_k * mode[M_SS]
-        _chol_solve(ws.L, free, cw.G[m], ws.y, cw.X[1 + m])
+        ltl_solve(ws, free, cw.G[m], cw.X[1 + m])
     msz = m + (1 if sup_slip else 0)
     for r in range(m):
         vel = 0.0
@@ -211,7 +213,7 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
         # must stay well above 0 (else the free foot's Painleve case)
         for r in range(m):
             if cw.rows_kind[r] == ROW_NORMAL:
-                _chol_solve(ws.L, free, cw.J[r], ws.y, cw.Y)
+                ltl_solve(ws, free, cw.J[r], cw.Y)
                 a0 = 0.0
                 for j in range(n):
                     a0 += cw.J[r, j] * cw.Y[j]

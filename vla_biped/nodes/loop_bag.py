@@ -44,7 +44,7 @@ from biped_control.loop import TR_F, TR_QD, TR_TAU, LoopResult, LoopTrace
 from biped_control.params import ControlParams, control_params
 from biped_control.walk import WalkSpec, run_walk
 from biped_sim import kernel as K
-from biped_sim.energy import link_energies
+from biped_sim.energy import link_energies_packed
 from biped_sim.kinematics import point_position
 from biped_sim.model import Model
 from biped_sim.log import L_MODE, L_PIVTOE, L_Q, L_ROOT, L_SIDE, mode_name
@@ -188,7 +188,7 @@ class TracedPlant:
         return point_position(self.tree, q=self.q, point=name, W_p_root=self.W_p_root)
 
     def link_energies(self):
-        return link_energies(self.tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+        return link_energies_packed(self.kt, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
 
     def _books_here(self):
         got = self._tr.books.get(self.k)

@@ -1,0 +1,116 @@
+"""The contact step's mass matrix (composite rigid bodies in world axes, biped_sim.crba) and
+its tree-sparse factor (biped_sim.ltl) against the kernel's body-frame M, the readable
+Newton-Euler reference and a dense solve, for every root and every free set a mode uses."""
+
+import numpy as np
+import pytest
+
+from biped_sim import kernel as K
+from biped_sim import newton_euler as ne
+from biped_sim.contact.frames import world_frames
+from biped_sim.crba import mass_matrix_world
+from biped_sim.ltl import ltl, ltl_solve
+
+from conftest import ALL_ROOTS, random_state
+
+# the free sets of the contact modes (biped_sim.contact.layout.free_set): surface contact,
+# point contact, a slipping flat support, a slipping point support
+FREE_SETS = {"surface": list(range(2, 18)), "point": list(range(1, 18)),
+             "slip": [0] + list(range(2, 18)), "slip_point": list(range(18))}
+
+
+def _world_M(kt, ws, q):
+    n = q.shape[0]
+    WR, Wp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+    K._joint_transforms(kt, q, ws.R, ws.ph)
+    world_frames(kt, ws, WR, Wp)
+    mass_matrix_world(kt, WR, Wp, ws)
+    return ws.M.copy(), ws.ar.copy()
+
+
+@pytest.mark.parametrize("root", ALL_ROOTS, ids=str)
+def test_world_mass_matrix_is_the_kernels_and_the_references(model, root, rng):
+    tree = model.tree(root)
+    kt, ws = K.pack(tree), K.workspace(tree.n)
+    for _ in range(10):
+        q, _qd = random_state(rng)
+        M, ar = _world_M(kt, ws, q)
+        M_body = K.mass_matrix_k(kt, q, ws)
+        ar_body = ws.ar.copy()
+        scale = np.abs(M_body).max()
+        assert np.abs(M - M_body).max() <= 1e-13 * scale
+        assert np.abs(ar - ar_body).max() <= 1e-12 * np.abs(ar_body).max()
+        np.testing.assert_allclose(M, ne.mass_matrix(tree, q=q), rtol=0, atol=1e-9 * scale)
+        assert np.array_equal(M, M.T)
+        # entries between branches (the free leg and the arms, say) are exactly zero
+        par = tree.parent
+
+        def anc(i):
+            out = set()
+            while i >= 0:
+                out.add(int(i))
+                i = par[i]
+            return out
+        for i in range(tree.n):
+            for j in range(tree.n):
+                if j not in anc(i) and i not in anc(j):
+                    assert M[i, j] == 0.0
+
+
+def test_support_row_ar_is_the_vertical_ground_force_per_acceleration(tree, rng):
+    """At rest (q_dot = 0, no gravity) the ground's vertical force is the rate of the robot's
+    vertical momentum, sum of m_i J_ci,z q_ddot: ar must be sum of m_i J_ci,z, here by a
+    central difference of the centres of mass."""
+    from biped_sim.kinematics import forward_kinematics
+    kt, ws = K.pack(tree), K.workspace(tree.n)
+    q, _ = random_state(rng)
+    _, ar = _world_M(kt, ws, q)
+    h = 1e-6
+    for j in range(tree.n):
+        e = np.zeros(tree.n)
+        e[j] = h
+        a = forward_kinematics(tree, q=q + e).W_com
+        b = forward_kinematics(tree, q=q - e).W_com
+        want = sum(tree.mass[i] * (a[i, 2] - b[i, 2]) / (2 * h) for i in range(tree.n))
+        assert ar[j] == pytest.approx(want, rel=1e-7, abs=1e-7)
+
+
+@pytest.mark.parametrize("root", ALL_ROOTS, ids=str)
+@pytest.mark.parametrize("free_name", sorted(FREE_SETS))
+def test_ltl_factor_solves_like_a_dense_solve(model, root, free_name, rng):
+    tree = model.tree(root)
+    kt, ws = K.pack(tree), K.workspace(tree.n)
+    free = np.array(FREE_SETS[free_name], dtype=np.int64)
+    for _ in range(5):
+        q, _qd = random_state(rng)
+        M, _ = _world_M(kt, ws, q)
+        assert ltl(kt, M, free, ws)
+        k = free.shape[0]
+        L = np.zeros((k, k))
+        lp = ws.lp[:k]
+        for a in range(k):       # the factor's entries on each ancestor chain
+            b = a
+            while b >= 0:
+                L[a, b] = ws.L[a, b]
+                b = lp[b]
+        Mff = M[np.ix_(free, free)]
+        np.testing.assert_allclose(L.T @ L, Mff, rtol=0, atol=1e-12 * np.abs(Mff).max())
+        b = rng.normal(size=tree.n)
+        out = np.full(tree.n, np.nan)
+        ltl_solve(ws, free, b, out)
+        want = np.zeros(tree.n)
+        want[free] = np.linalg.solve(Mff, b[free])
+        np.testing.assert_allclose(out, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+
+
+def test_ltl_refuses_a_matrix_that_is_not_positive_definite(tree, rng):
+    kt, ws = K.pack(tree), K.workspace(tree.n)
+    q, _ = random_state(rng)
+    M, _ = _world_M(kt, ws, q)
+    free = np.arange(2, tree.n)
+    bad = M.copy()
+    bad[17, 17] = -1.0          # a leaf: the factor meets it first
+    assert not ltl(kt, bad, free, ws)
+    bad = M.copy()
+    bad[2, 2] = 0.0             # the first free coordinate: met last, after every update
+    assert not ltl(kt, bad, free, ws)
