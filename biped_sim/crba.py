@@ -39,10 +39,12 @@ def mass_matrix_world(kt, WR, Wp, ws):
     world frames WR (n, 3, 3), Wp (n, 3) [m] of the same q (root frame at the origin).
 
     Entries between joints on different branches are zero; M is symmetric by construction.
-    Writes the composites about O into ws.Ic (n, 3, 3), ws.hc (n, 3), ws.mc (n) and the
-    joints' motion subspaces into ws.Sw (n, 6) (angular, then linear part)."""
+    Writes the composites about O into ws.Ic (n, 3, 3), ws.hc (n, 3), ws.mc (n), the
+    joints' motion subspaces into ws.Sw (n, 6) (angular, then linear part), and for
+    :func:`biped_sim.rnea.bias_world` each body's rotational inertia about its centre of
+    mass in world axes, ws.Iw (n, 3, 3), and its centre of mass from its origin, ws.rc (n, 3)."""
     n = kt.mass.shape[0]
-    Ic, hc, mc, M, S = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw
+    Ic, hc, mc, M, S, Iw, rc = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw, ws.Iw, ws.rc
     for r in range(n):
         for c in range(n):
             M[r, c] = 0.0
@@ -51,9 +53,13 @@ def mass_matrix_world(kt, WR, Wp, ws):
         Ri = WR[i]
         I = kt.inertia[i]
         s0, s1, s2 = kt.com[i, 0], kt.com[i, 1], kt.com[i, 2]
-        c0 = Wp[i, 0] + Ri[0, 0] * s0 + Ri[0, 1] * s1 + Ri[0, 2] * s2
-        c1 = Wp[i, 1] + Ri[1, 0] * s0 + Ri[1, 1] * s1 + Ri[1, 2] * s2
-        c2 = Wp[i, 2] + Ri[2, 0] * s0 + Ri[2, 1] * s1 + Ri[2, 2] * s2
+        r0 = Ri[0, 0] * s0 + Ri[0, 1] * s1 + Ri[0, 2] * s2
+        r1 = Ri[1, 0] * s0 + Ri[1, 1] * s1 + Ri[1, 2] * s2
+        r2 = Ri[2, 0] * s0 + Ri[2, 1] * s1 + Ri[2, 2] * s2
+        rc[i, 0], rc[i, 1], rc[i, 2] = r0, r1, r2
+        c0 = Wp[i, 0] + r0
+        c1 = Wp[i, 1] + r1
+        c2 = Wp[i, 2] + r2
         # A = R I, then R I R^T (symmetric: the upper triangle, mirrored)
         a00 = Ri[0, 0] * I[0, 0] + Ri[0, 1] * I[1, 0] + Ri[0, 2] * I[2, 0]
         a01 = Ri[0, 0] * I[0, 1] + Ri[0, 1] * I[1, 1] + Ri[0, 2] * I[2, 1]
@@ -65,12 +71,22 @@ def mass_matrix_world(kt, WR, Wp, ws):
         a21 = Ri[2, 0] * I[0, 1] + Ri[2, 1] * I[1, 1] + Ri[2, 2] * I[2, 1]
         a22 = Ri[2, 0] * I[0, 2] + Ri[2, 1] * I[1, 2] + Ri[2, 2] * I[2, 2]
         cc = c0 * c0 + c1 * c1 + c2 * c2
-        j00 = a00 * Ri[0, 0] + a01 * Ri[0, 1] + a02 * Ri[0, 2] + m * (cc - c0 * c0)
-        j01 = a00 * Ri[1, 0] + a01 * Ri[1, 1] + a02 * Ri[1, 2] - m * c0 * c1
-        j02 = a00 * Ri[2, 0] + a01 * Ri[2, 1] + a02 * Ri[2, 2] - m * c0 * c2
-        j11 = a10 * Ri[1, 0] + a11 * Ri[1, 1] + a12 * Ri[1, 2] + m * (cc - c1 * c1)
-        j12 = a10 * Ri[2, 0] + a11 * Ri[2, 1] + a12 * Ri[2, 2] - m * c1 * c2
-        j22 = a20 * Ri[2, 0] + a21 * Ri[2, 1] + a22 * Ri[2, 2] + m * (cc - c2 * c2)
+        k00 = a00 * Ri[0, 0] + a01 * Ri[0, 1] + a02 * Ri[0, 2]
+        k01 = a00 * Ri[1, 0] + a01 * Ri[1, 1] + a02 * Ri[1, 2]
+        k02 = a00 * Ri[2, 0] + a01 * Ri[2, 1] + a02 * Ri[2, 2]
+        k11 = a10 * Ri[1, 0] + a11 * Ri[1, 1] + a12 * Ri[1, 2]
+        k12 = a10 * Ri[2, 0] + a11 * Ri[2, 1] + a12 * Ri[2, 2]
+        k22 = a20 * Ri[2, 0] + a21 * Ri[2, 1] + a22 * Ri[2, 2]
+        Iwi = Iw[i]
+        Iwi[0, 0], Iwi[0, 1], Iwi[0, 2] = k00, k01, k02
+        Iwi[1, 0], Iwi[1, 1], Iwi[1, 2] = k01, k11, k12
+        Iwi[2, 0], Iwi[2, 1], Iwi[2, 2] = k02, k12, k22
+        j00 = k00 + m * (cc - c0 * c0)
+        j01 = k01 - m * c0 * c1
+        j02 = k02 - m * c0 * c2
+        j11 = k11 + m * (cc - c1 * c1)
+        j12 = k12 - m * c1 * c2
+        j22 = k22 + m * (cc - c2 * c2)
         Ici = Ic[i]
         Ici[0, 0], Ici[0, 1], Ici[0, 2] = j00, j01, j02
         Ici[1, 0], Ici[1, 1], Ici[1, 2] = j01, j11, j12

@@ -1,7 +1,11 @@
 """Compiled dynamics kernel (numba): M(q), h + g, forward dynamics and the RK4 step.
 
-This is the production path; :mod:`biped_sim.newton_euler` is the readable reference
-it is tested against (to 1e-9), and Pinocchio is the independent check.  The
+This is the core dynamics (:class:`biped_sim.dynamics.Dynamics`: the passive and torque-driven
+tests, the dynamics benchmark); :mod:`biped_sim.newton_euler` is the readable reference it
+is tested against (to 1e-9), and Pinocchio is the independent check.  The contact step
+computes the same M and h + g in world axes (:mod:`biped_sim.crba`, :mod:`biped_sim.rnea`,
+from the world frames it already has) and factors M by the tree-sparse :mod:`biped_sim.ltl`,
+tested against these.  The
 equations are the same Newton-Euler recursion (Eqs. 1-14) written with scalar loops
 over preallocated arrays, so nothing allocates inside a step:
 
@@ -110,7 +114,7 @@ class _WorkType(_RecordType):
 
 
 _record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity")
-_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc")
+_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc Iw rc")
 
 
 @nb.njit(cache=True)
@@ -151,7 +155,7 @@ def workspace(n: int) -> Work:
                 M=z((n, n)), ar=z(n), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
                 kq=z((4, n)), kv=z((4, n)), pk=z((4, 2)), qs=z(n), qds=z(n),
                 locked=np.zeros(n, dtype=np.bool_), Sw=z((n, 6)), lp=np.zeros(n, dtype=np.int64),
-                loc=np.zeros(n, dtype=np.int64))
+                loc=np.zeros(n, dtype=np.int64), Iw=z((n, 3, 3)), rc=z((n, 3)))
 
 
 # ----------------------------------------------------------------------------- small helpers

@@ -114,3 +114,42 @@ def test_ltl_refuses_a_matrix_that_is_not_positive_definite(tree, rng):
     bad = M.copy()
     bad[2, 2] = 0.0             # the first free coordinate: met last, after every update
     assert not ltl(kt, bad, free, ws)
+
+
+@pytest.mark.parametrize("root", ALL_ROOTS, ids=str)
+def test_world_newton_euler_is_the_kernels_bias_and_point_accelerations(model, root, rng):
+    """bias_world (h + g in world axes, after mass_matrix_world) against the kernel's
+    body-frame recursion: the same h + g, the same root force row f0z, and the same body
+    accelerations rotated into world axes (what point_bias_acc builds J_dot q_dot from)."""
+    from biped_sim.contact.frames import point_bias_acc
+    from biped_sim.rnea import bias_world
+    tree = model.tree(root)
+    kt, ws = K.pack(tree), K.workspace(tree.n)
+    n = tree.n
+    for _ in range(10):
+        q, qd = random_state(rng)
+        WR, Wp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+        K._joint_transforms(kt, q, ws.R, ws.ph)
+        world_frames(kt, ws, WR, Wp)
+        K._bias(kt, q, qd, 1.0, ws)
+        b_body = ws.b.copy()
+        w_body, wd_body, a_body, f0_body = ws.w.copy(), ws.wd.copy(), ws.a.copy(), ws.f[0].copy()
+        mass_matrix_world(kt, WR, Wp, ws)
+        bias_world(kt, q, qd, WR, Wp, ws)
+        np.testing.assert_allclose(ws.b, b_body, rtol=0, atol=1e-11 * np.abs(b_body).max())
+        np.testing.assert_allclose(ws.b, ne.bias(tree, q=q, qd=qd), rtol=0, atol=1e-9 * np.abs(b_body).max())
+        assert ws.f[0, 2] == pytest.approx(f0_body[2], rel=1e-12, abs=1e-9)
+        for i in range(n):
+            np.testing.assert_allclose(ws.w[i], WR[i] @ w_body[i], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(ws.wd[i], WR[i] @ wd_body[i], rtol=0, atol=1e-10)
+            np.testing.assert_allclose(ws.a[i], WR[i] @ a_body[i], rtol=0, atol=1e-10)
+        # a sole point's J_dot q_dot against a central difference of its Jacobian along q_dot
+        from biped_sim.kinematics import body_point_jacobian
+        b, off = tree.point("free_toe")
+        h = 1e-6
+        Jp = body_point_jacobian(tree, q=q + h * qd, body=b, B_offset=off)
+        Jm = body_point_jacobian(tree, q=q - h * qd, body=b, B_offset=off)
+        want = (Jp - Jm) / (2 * h) @ qd
+        for comp in range(3):
+            got = point_bias_acc(kt, ws, WR, b, np.asarray(off, dtype=float), comp)
+            assert got == pytest.approx(want[comp], rel=1e-6, abs=1e-6)

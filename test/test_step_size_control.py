@@ -8,17 +8,26 @@ floor) whose one-period Heun interval has an error estimate of 21 rad/s.  With t
 the interval ends with joint rates of 14 rad/s and 36.7 J more mechanical energy than the
 books hold (the run ends as a simulator failure at the next check); halved, it is resolved
 (the same state with 2, 4, 10, 40 or 200 sub-steps: residual -0.068 J, rates below 1.2 rad/s).
+
+The tests start from that state (test/data/unresolved_interval_state.json: the hybrid state at
+the start of that period and its torque, saved from the walk), not from the walk: the walk's
+transient is chaotic, so a change of rounding in the dynamics (session 10's) takes the 20 s
+of it elsewhere, and the state is never met again.
 """
 
 import dataclasses
+import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from biped_control.loop import ClosedLoop
 from biped_control.params import control_params
 from biped_sim.config import ConfigError, load_model, parse_model
 from biped_sim.model import load, model_from_config
+from biped_sim.plant import Plant
+from biped_sim.tree import Root
 
 DATA = Path(__file__).parent / "data"
 
@@ -32,14 +41,37 @@ def unresolved():
     return load_model(str(DATA / "unresolved_interval_model.yaml"))
 
 
-def test_the_unresolved_interval_is_halved_and_the_books_close(unresolved):
+def _period_from_the_saved_state(cfg):
+    """The plant at the saved state (root, coordinates, contact mode, floor state), stepped
+    over the one period with the saved torque."""
+    s = json.loads((DATA / "unresolved_interval_state.json").read_text())
+    p = Plant(model_from_config(cfg), state=(Root(s["side"], s["pivot"]), np.array(s["q"]), np.array(s["qd"]),
+                                             np.array(s["W_p_root"])))
+    hs, _ = p.kernel_buffers()
+    hs.mode[:] = s["mode"]
+    hs.fs[:] = s["fs"]
+    assert p.mechanical_energy() == pytest.approx(s["E"], rel=1e-12)
+    p.step(tau=np.array(s["tau"]))
+    return p
+
+
+def test_the_fixed_step_does_not_resolve_the_interval(unresolved):
     assert unresolved.substep_tolerance is None            # the file's own setting: off
-    p = _walk(dataclasses.replace(unresolved, substep_tolerance=0.5), 20_300_000_000)
+    p = _period_from_the_saved_state(unresolved)
+    st = p.integrator_stats()
+    assert st["halvings"] == 0 and st["max_error_estimate"] > 10.0, st
+    assert np.abs(p.qd).max() > 10.0
+    assert p.energy_residual() < -50.0            # -85 J in one period: the books break
+
+
+def test_the_unresolved_interval_is_halved_and_the_books_close(unresolved):
+    p = _period_from_the_saved_state(dataclasses.replace(unresolved, substep_tolerance=0.5))
     st = p.integrator_stats()
     assert p.fallen is None, p.fallen
     assert st["halvings"] >= 1 and st["max_error_estimate"] > 10.0, st
-    # the books close as everywhere else (the fixed step misses 36.7 J here: -85 J by 21 s)
-    assert abs(p.energy_residual()) < 1e-3 * abs(p.books.input), p.energy_residual()
+    assert np.abs(p.qd).max() < 2.0
+    # the books close as everywhere else (the fixed step misses 85 J here)
+    assert abs(p.energy_residual()) < 1e-3, p.energy_residual()
 
 
 def test_the_default_walk_never_needs_it():

@@ -119,20 +119,22 @@ def point_jac_row(kt, WR, Wp, b, off, comp, row):
 @nb.njit(**_JIT)
 def point_bias_acc(kt, ws, WR, b, off, comp):
     """Component ``comp`` of J_dot q_dot for a point of body b (world axes), using the
-    qdd = 0 accelerations of the last _bias call (which include +g on the root)."""
+    q_ddot = 0 accelerations of the last :func:`biped_sim.rnea.bias_world` call (world axes;
+    they include +g on the root, taken off here)."""
     w0, w1, w2 = ws.w[b, 0], ws.w[b, 1], ws.w[b, 2]
     d0, d1, d2 = ws.wd[b, 0], ws.wd[b, 1], ws.wd[b, 2]
-    r0, r1, r2 = off[0], off[1], off[2]
+    Rb = WR[b]
+    r0 = Rb[0, 0] * off[0] + Rb[0, 1] * off[1] + Rb[0, 2] * off[2]
+    r1 = Rb[1, 0] * off[0] + Rb[1, 1] * off[1] + Rb[1, 2] * off[2]
+    r2 = Rb[2, 0] * off[0] + Rb[2, 1] * off[1] + Rb[2, 2] * off[2]
     c0 = w1 * r2 - w2 * r1
     c1 = w2 * r0 - w0 * r2
     c2 = w0 * r1 - w1 * r0
-    a0 = ws.a[b, 0] + (d1 * r2 - d2 * r1) + (w1 * c2 - w2 * c1)
-    a1 = ws.a[b, 1] + (d2 * r0 - d0 * r2) + (w2 * c0 - w0 * c2)
-    a2 = ws.a[b, 2] + (d0 * r1 - d1 * r0) + (w0 * c1 - w1 * c0)
-    acc = WR[b, comp, 0] * a0 + WR[b, comp, 1] * a1 + WR[b, comp, 2] * a2
-    if comp == 2:
-        acc -= kt.gravity
-    return acc
+    if comp == 0:
+        return ws.a[b, 0] + (d1 * r2 - d2 * r1) + (w1 * c2 - w2 * c1)
+    if comp == 1:
+        return ws.a[b, 1] + (d2 * r0 - d0 * r2) + (w2 * c0 - w0 * c2)
+    return ws.a[b, 2] + (d0 * r1 - d1 * r0) + (w0 * c1 - w1 * c0) - kt.gravity
 
 
 @nb.njit(**_JIT)
@@ -170,7 +172,7 @@ def _point_zv(kt, cw, b, off, qd, rootz, out):
 @nb.njit(**_JIT)
 def _point_acc(kt, geo, ws, cw, body, off, comp, qdd):
     """Component ``comp`` of a body point's world acceleration [m/s^2] for ``qdd``; frames
-    in cw, the q_ddot = 0 accelerations of the last _bias call in ws."""
+    in cw, the q_ddot = 0 accelerations of the last bias_world call in ws (world axes)."""
     n = qdd.shape[0]
     row = cw.adv[A_AROW, :n]
     point_jac_row(kt, cw.WR, cw.Wp, body, off, comp, row)

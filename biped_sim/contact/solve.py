@@ -7,8 +7,9 @@ from __future__ import annotations
 import numba as nb
 
 from ..crba import mass_matrix_world
-from ..kernel import _JIT, _bias
+from ..kernel import _JIT
 from ..ltl import ltl, ltl_solve
+from ..rnea import bias_world
 from .frames import _point_vel, frames_at, point_bias_acc, point_jac_row, point_world
 from .layout import (A_RWP, F_FSLIPC, F_FSUP, F_LEN, F_LN, F_LT, F_NHEEL, F_NSUP, F_NTOE, F_PCON, F_PFRIC, F_PSTOP,
                      F_SLIPC, F_STOP, F_TAU1, FS_ANCHOR, FS_ROOTZ, M_AP, M_CH, M_CT, M_FS, M_FT, M_Q1, M_SS,
@@ -144,8 +145,8 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     nf = free_set(mode, n, free_buf)
     free = free_buf[:nf]
     frames_at(kt, q, ws, cw)
-    _bias(kt, q, qd, 1.0, ws)
     mass_matrix_world(kt, cw.WR, cw.Wp, ws)
+    bias_world(kt, q, qd, cw.WR, cw.Wp, ws)
     F = cw.forces
     for i in range(F_LEN):
         F[i] = 0.0

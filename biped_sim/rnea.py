@@ -1,0 +1,116 @@
+"""h(q, q_dot) + g(q) by the Newton-Euler recursion (Eqs. 1-14) in world axes.
+
+The kernel's :func:`biped_sim.kernel._bias` runs the recursion of Eqs. 1-14 in each body's
+own frame, as the paper writes it: every velocity and acceleration is rotated into the child
+(three rotations a body on the way out) and every force and moment back into the parent (two
+on the way in).  The contact step already has each body's world rotation and origin
+(:func:`biped_sim.contact.frames.frames_at`) and, from its mass matrix
+(:func:`biped_sim.crba.mass_matrix_world`), each joint's world axis and each body's inertia
+and centre of mass in world axes; with those the same recursion needs no rotation at all:
+
+* out (q_ddot = 0; the ground accelerates upward at g, which puts gravity in every link):
+  the origin of body i moves with its parent, a_i = a_p + wd_p x d_i + w_p x (w_p x d_i)
+  (d_i = p_i - p_p; Eqs. 3, 7), plus 2 w_p x z_i q_dot_i for a slide (Eq. 7); a revolute
+  joint adds w_i = w_p + z_i q_dot_i and wd_i = wd_p + w_p x z_i q_dot_i (Eqs. 1-2), a slide
+  neither (Eqs. 5-6);
+* each link: the centre-of-mass acceleration a_c = a_i + wd_i x r_i + w_i x (w_i x r_i)
+  (Eqs. 4, 8), F = m a_c, N = I wd_i + w_i x I w_i about the centre of mass (Eqs. 9-10);
+* in (children before parents): f_i = F + the children's f, n_i = N + r_i x F + the children's
+  n_c + d_c x f_c, about the body's origin (Eqs. 11-12); the joint's generalised force
+  z_i . n_i (Eq. 13) or z_i . f_i for the slide (Eq. 14).
+
+Same vector as the kernel's to rounding (``test/test_crba_ltl.py``).  It leaves in the
+workspace what the contact rows' J_dot q_dot need (:func:`biped_sim.contact.frames.point_bias_acc`)
+-- ws.w, ws.wd, ws.a: each body's angular velocity, angular acceleration and origin
+acceleration for q_ddot = 0, in world axes (the kernel's are in body axes) -- and in ws.f[0]
+the force the root's children exert through it (the support's normal force row, as the
+kernel's; the root slides without turning, so its axes are the world's).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+
+from .kernel import _JIT
+
+
+@nb.njit(**_JIT)
+def bias_world(kt, q, qd, WR, Wp, ws):
+    """h(q, q_dot) + g(q) (n,) into ws.b [N, N m], for the world frames WR, Wp of q and the
+    axes, inertias and centres of mass :func:`~biped_sim.crba.mass_matrix_world` left in ws
+    for the same q (call that first).  No joint friction.  Also fills ws.w, ws.wd, ws.a
+    (n, 3) world axes and ws.f, ws.nn (n, 3): the forces and moments (about each origin) the
+    children transmit."""
+    n = q.shape[0]
+    S, Iw, rc = ws.Sw, ws.Iw, ws.rc
+    w, wd, a, f, nn, b = ws.w, ws.wd, ws.a, ws.f, ws.nn, ws.b
+    g = kt.gravity
+    for i in range(n):
+        p = kt.parent[i]
+        if p < 0:
+            wp0 = wp1 = wp2 = 0.0
+            dp0 = dp1 = dp2 = 0.0
+            t0, t1, t2 = 0.0, 0.0, g
+        else:
+            wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
+            dp0, dp1, dp2 = wd[p, 0], wd[p, 1], wd[p, 2]
+            x0, x1, x2 = Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2]
+            c0 = wp1 * x2 - wp2 * x1
+            c1 = wp2 * x0 - wp0 * x2
+            c2 = wp0 * x1 - wp1 * x0
+            t0 = a[p, 0] + (dp1 * x2 - dp2 * x1) + (wp1 * c2 - wp2 * c1)
+            t1 = a[p, 1] + (dp2 * x0 - dp0 * x2) + (wp2 * c0 - wp0 * c2)
+            t2 = a[p, 2] + (dp0 * x1 - dp1 * x0) + (wp0 * c1 - wp1 * c0)
+        v = qd[i]
+        if kt.jtype[i] == 1:     # Eqs. 5-7: the axis is the linear part of S
+            z0, z1, z2 = S[i, 3], S[i, 4], S[i, 5]
+            w[i, 0], w[i, 1], w[i, 2] = wp0, wp1, wp2
+            wd[i, 0], wd[i, 1], wd[i, 2] = dp0, dp1, dp2
+            a[i, 0] = t0 + 2.0 * (wp1 * z2 - wp2 * z1) * v
+            a[i, 1] = t1 + 2.0 * (wp2 * z0 - wp0 * z2) * v
+            a[i, 2] = t2 + 2.0 * (wp0 * z1 - wp1 * z0) * v
+        else:                    # Eqs. 1-3
+            z0, z1, z2 = S[i, 0], S[i, 1], S[i, 2]
+            w[i, 0], w[i, 1], w[i, 2] = wp0 + z0 * v, wp1 + z1 * v, wp2 + z2 * v
+            wd[i, 0] = dp0 + (wp1 * z2 - wp2 * z1) * v
+            wd[i, 1] = dp1 + (wp2 * z0 - wp0 * z2) * v
+            wd[i, 2] = dp2 + (wp0 * z1 - wp1 * z0) * v
+            a[i, 0], a[i, 1], a[i, 2] = t0, t1, t2
+    for i in range(n):
+        for r in range(3):
+            f[i, r] = 0.0
+            nn[i, r] = 0.0
+    for i in range(n - 1, -1, -1):
+        m = kt.mass[i]
+        s0, s1, s2 = rc[i, 0], rc[i, 1], rc[i, 2]
+        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
+        d0, d1, d2 = wd[i, 0], wd[i, 1], wd[i, 2]
+        c0 = w1 * s2 - w2 * s1
+        c1 = w2 * s0 - w0 * s2
+        c2 = w0 * s1 - w1 * s0
+        F0 = m * (a[i, 0] + (d1 * s2 - d2 * s1) + (w1 * c2 - w2 * c1))
+        F1 = m * (a[i, 1] + (d2 * s0 - d0 * s2) + (w2 * c0 - w0 * c2))
+        F2 = m * (a[i, 2] + (d0 * s1 - d1 * s0) + (w0 * c1 - w1 * c0))
+        I = Iw[i]
+        Iw0 = I[0, 0] * w0 + I[0, 1] * w1 + I[0, 2] * w2
+        Iw1 = I[1, 0] * w0 + I[1, 1] * w1 + I[1, 2] * w2
+        Iw2 = I[2, 0] * w0 + I[2, 1] * w1 + I[2, 2] * w2
+        f0 = f[i, 0] + F0
+        f1 = f[i, 1] + F1
+        f2 = f[i, 2] + F2
+        n0 = nn[i, 0] + I[0, 0] * d0 + I[0, 1] * d1 + I[0, 2] * d2 + (w1 * Iw2 - w2 * Iw1) + (s1 * F2 - s2 * F1)
+        n1 = nn[i, 1] + I[1, 0] * d0 + I[1, 1] * d1 + I[1, 2] * d2 + (w2 * Iw0 - w0 * Iw2) + (s2 * F0 - s0 * F2)
+        n2 = nn[i, 2] + I[2, 0] * d0 + I[2, 1] * d1 + I[2, 2] * d2 + (w0 * Iw1 - w1 * Iw0) + (s0 * F1 - s1 * F0)
+        if kt.jtype[i] == 1:
+            b[i] = S[i, 3] * f0 + S[i, 4] * f1 + S[i, 5] * f2          # Eq. 14
+        else:
+            b[i] = S[i, 0] * n0 + S[i, 1] * n1 + S[i, 2] * n2          # Eq. 13
+        p = kt.parent[i]
+        if p >= 0:
+            x0, x1, x2 = Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2]
+            f[p, 0] += f0
+            f[p, 1] += f1
+            f[p, 2] += f2
+            nn[p, 0] += n0 + (x1 * f2 - x2 * f1)
+            nn[p, 1] += n1 + (x2 * f0 - x0 * f2)
+            nn[p, 2] += n2 + (x0 * f1 - x1 * f0)
