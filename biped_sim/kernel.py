@@ -194,6 +194,59 @@ def _joint_transforms(kt, q, R, ph):
 
 # ----------------------------------------------------------------------------- h + g (Eqs. 1-14)
 
+@nb.njit(inline="always", **_JIT)
+def carried_acc(ap0, ap1, ap2, dp0, dp1, dp2, wp0, wp1, wp2, x0, x1, x2):
+    """The acceleration of a point x fixed in a body whose origin accelerates at ap, turning
+    at wp with wd = dp: ap + dp x x + wp x (wp x x) (Eqs. 3, 7), in any one set of axes."""
+    c0 = wp1 * x2 - wp2 * x1
+    c1 = wp2 * x0 - wp0 * x2
+    c2 = wp0 * x1 - wp1 * x0
+    return (ap0 + (dp1 * x2 - dp2 * x1) + (wp1 * c2 - wp2 * c1),
+            ap1 + (dp2 * x0 - dp0 * x2) + (wp2 * c0 - wp0 * c2),
+            ap2 + (dp0 * x1 - dp1 * x0) + (wp0 * c1 - wp1 * c0))
+
+
+@nb.njit(inline="always", **_JIT)
+def joint_motion(slide, z0, z1, z2, v, wp0, wp1, wp2, dp0, dp1, dp2, t0, t1, t2):
+    """The child's (w, wd, a) across its joint for q_ddot = 0, from the parent's w, wd (wp,
+    dp) and the acceleration t of the child's origin riding on the parent: a revolute joint
+    of axis z and rate v adds z v to w and wp x z v to wd (Eqs. 1-3), a slide adds the
+    Coriolis 2 wp x z v to a (Eqs. 5-7).  In any one set of axes; a 9-tuple."""
+    if slide:
+        return (wp0, wp1, wp2, dp0, dp1, dp2,
+                t0 + 2.0 * (wp1 * z2 - wp2 * z1) * v, t1 + 2.0 * (wp2 * z0 - wp0 * z2) * v,
+                t2 + 2.0 * (wp0 * z1 - wp1 * z0) * v)
+    return (wp0 + z0 * v, wp1 + z1 * v, wp2 + z2 * v, dp0 + (wp1 * z2 - wp2 * z1) * v,
+            dp1 + (wp2 * z0 - wp0 * z2) * v, dp2 + (wp0 * z1 - wp1 * z0) * v, t0, t1, t2)
+
+
+@nb.njit(inline="always", **_JIT)
+def link_wrench(m, I, s, w, wd, a, f_in, n_in):
+    """One link of the Newton-Euler recursion's way in (Eqs. 4, 8-12), in any one set of axes:
+    the force and the moment about the link's origin, (f0, f1, f2, n0, n1, n2), that it
+    passes to its joint: f_in + m s_ddot and n_in + I wd + w x I w + s x m s_ddot, with
+    s_ddot = a + wd x s + w x (w x s) its centre of mass's acceleration (a the origin's).
+    m [kg]; I (3, 3) the inertia about the centre of mass; s (3,) the centre of mass from the
+    origin; w, wd, a (3,) the link's angular velocity, acceleration and origin acceleration;
+    f_in, n_in (3,) what its children pass on, about its origin."""
+    s0, s1, s2 = s[0], s[1], s[2]
+    w0, w1, w2 = w[0], w[1], w[2]
+    d0, d1, d2 = wd[0], wd[1], wd[2]
+    c0 = w1 * s2 - w2 * s1
+    c1 = w2 * s0 - w0 * s2
+    c2 = w0 * s1 - w1 * s0
+    F0 = m * (a[0] + (d1 * s2 - d2 * s1) + (w1 * c2 - w2 * c1))
+    F1 = m * (a[1] + (d2 * s0 - d0 * s2) + (w2 * c0 - w0 * c2))
+    F2 = m * (a[2] + (d0 * s1 - d1 * s0) + (w0 * c1 - w1 * c0))
+    Iw0 = I[0, 0] * w0 + I[0, 1] * w1 + I[0, 2] * w2
+    Iw1 = I[1, 0] * w0 + I[1, 1] * w1 + I[1, 2] * w2
+    Iw2 = I[2, 0] * w0 + I[2, 1] * w1 + I[2, 2] * w2
+    n0 = n_in[0] + I[0, 0] * d0 + I[0, 1] * d1 + I[0, 2] * d2 + (w1 * Iw2 - w2 * Iw1) + (s1 * F2 - s2 * F1)
+    n1 = n_in[1] + I[1, 0] * d0 + I[1, 1] * d1 + I[1, 2] * d2 + (w2 * Iw0 - w0 * Iw2) + (s2 * F0 - s0 * F2)
+    n2 = n_in[2] + I[2, 0] * d0 + I[2, 1] * d1 + I[2, 2] * d2 + (w0 * Iw1 - w1 * Iw0) + (s0 * F1 - s1 * F0)
+    return f_in[0] + F0, f_in[1] + F1, f_in[2] + F2, n0, n1, n2
+
+
 @nb.njit(**_JIT)
 def _bias(kt, q, qd, gscale, ws):
     """h(q, q_dot) + g(q) into ws.b, assuming _joint_transforms has filled ws.R, ws.ph."""
@@ -211,14 +264,8 @@ def _bias(kt, q, qd, gscale, ws):
             wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
             dp0, dp1, dp2 = wd[p, 0], wd[p, 1], wd[p, 2]
             ap0, ap1, ap2 = a[p, 0], a[p, 1], a[p, 2]
-        x0, x1, x2 = ph[i, 0], ph[i, 1], ph[i, 2]
         # pdd_p + wd_p x p_hat + w_p x (w_p x p_hat), in the parent frame (Eqs. 3, 7)
-        c0 = wp1 * x2 - wp2 * x1
-        c1 = wp2 * x0 - wp0 * x2
-        c2 = wp0 * x1 - wp1 * x0
-        t0 = ap0 + (dp1 * x2 - dp2 * x1) + (wp1 * c2 - wp2 * c1)
-        t1 = ap1 + (dp2 * x0 - dp0 * x2) + (wp2 * c0 - wp0 * c2)
-        t2 = ap2 + (dp0 * x1 - dp1 * x0) + (wp0 * c1 - wp1 * c0)
+        t0, t1, t2 = carried_acc(ap0, ap1, ap2, dp0, dp1, dp2, wp0, wp1, wp2, ph[i, 0], ph[i, 1], ph[i, 2])
         Ri = R[i]
         # R^T times parent-frame vectors
         rw0 = Ri[0, 0] * wp0 + Ri[1, 0] * wp1 + Ri[2, 0] * wp2
@@ -230,48 +277,15 @@ def _bias(kt, q, qd, gscale, ws):
         ra0 = Ri[0, 0] * t0 + Ri[1, 0] * t1 + Ri[2, 0] * t2
         ra1 = Ri[0, 1] * t0 + Ri[1, 1] * t1 + Ri[2, 1] * t2
         ra2 = Ri[0, 2] * t0 + Ri[1, 2] * t1 + Ri[2, 2] * t2
-        v = qd[i]
-        if kt.jtype[i] == 1:  # Eqs. 5-7
-            w[i, 0], w[i, 1], w[i, 2] = rw0, rw1, rw2
-            wd[i, 0], wd[i, 1], wd[i, 2] = rd0, rd1, rd2
-            a[i, 0] = ra0 + 2.0 * (rw1 * e2 - rw2 * e1) * v
-            a[i, 1] = ra1 + 2.0 * (rw2 * e0 - rw0 * e2) * v
-            a[i, 2] = ra2 + 2.0 * (rw0 * e1 - rw1 * e0) * v
-        else:  # Eqs. 1-3
-            w0, w1, w2 = rw0 + e0 * v, rw1 + e1 * v, rw2 + e2 * v
-            w[i, 0], w[i, 1], w[i, 2] = w0, w1, w2
-            wd[i, 0] = rd0 + (w1 * e2 - w2 * e1) * v
-            wd[i, 1] = rd1 + (w2 * e0 - w0 * e2) * v
-            wd[i, 2] = rd2 + (w0 * e1 - w1 * e0) * v
-            a[i, 0], a[i, 1], a[i, 2] = ra0, ra1, ra2
+        (w[i, 0], w[i, 1], w[i, 2], wd[i, 0], wd[i, 1], wd[i, 2], a[i, 0], a[i, 1], a[i, 2]) = joint_motion(
+            kt.jtype[i] == 1, e0, e1, e2, qd[i], rw0, rw1, rw2, rd0, rd1, rd2, ra0, ra1, ra2)
     # backward pass (Eqs. 9-12) in reverse topological order; children add into parents
     for i in range(n):
         for r in range(3):
             f[i, r] = 0.0
             nn[i, r] = 0.0
     for i in range(n - 1, -1, -1):
-        m = kt.mass[i]
-        s0, s1, s2 = kt.com[i, 0], kt.com[i, 1], kt.com[i, 2]
-        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
-        d0, d1, d2 = wd[i, 0], wd[i, 1], wd[i, 2]
-        # sdd = pdd + wd x s + w x (w x s)   (Eqs. 4, 8)
-        c0 = w1 * s2 - w2 * s1
-        c1 = w2 * s0 - w0 * s2
-        c2 = w0 * s1 - w1 * s0
-        sd0 = a[i, 0] + (d1 * s2 - d2 * s1) + (w1 * c2 - w2 * c1)
-        sd1 = a[i, 1] + (d2 * s0 - d0 * s2) + (w2 * c0 - w0 * c2)
-        sd2 = a[i, 2] + (d0 * s1 - d1 * s0) + (w0 * c1 - w1 * c0)
-        I = kt.inertia[i]
-        Iw0 = I[0, 0] * w0 + I[0, 1] * w1 + I[0, 2] * w2
-        Iw1 = I[1, 0] * w0 + I[1, 1] * w1 + I[1, 2] * w2
-        Iw2 = I[2, 0] * w0 + I[2, 1] * w1 + I[2, 2] * w2
-        F0, F1, F2 = m * sd0, m * sd1, m * sd2
-        f0 = f[i, 0] + F0
-        f1 = f[i, 1] + F1
-        f2 = f[i, 2] + F2
-        n0 = nn[i, 0] + I[0, 0] * d0 + I[0, 1] * d1 + I[0, 2] * d2 + (w1 * Iw2 - w2 * Iw1) + (s1 * F2 - s2 * F1)
-        n1 = nn[i, 1] + I[1, 0] * d0 + I[1, 1] * d1 + I[1, 2] * d2 + (w2 * Iw0 - w0 * Iw2) + (s2 * F0 - s0 * F2)
-        n2 = nn[i, 2] + I[2, 0] * d0 + I[2, 1] * d1 + I[2, 2] * d2 + (w0 * Iw1 - w1 * Iw0) + (s0 * F1 - s1 * F0)
+        f0, f1, f2, n0, n1, n2 = link_wrench(kt.mass[i], kt.inertia[i], kt.com[i], w[i], wd[i], a[i], f[i], nn[i])
         e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
         if kt.jtype[i] == 1:
             b[i] = e0 * f0 + e1 * f1 + e2 * f2          # Eq. 14

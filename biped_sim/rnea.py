@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from .kernel import _JIT
+from .kernel import _JIT, carried_acc, joint_motion, link_wrench
 
 
 @nb.njit(**_JIT)
@@ -54,53 +54,19 @@ def bias_world(kt, q, qd, WR, Wp, ws):
         else:
             wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
             dp0, dp1, dp2 = wd[p, 0], wd[p, 1], wd[p, 2]
-            x0, x1, x2 = Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2]
-            c0 = wp1 * x2 - wp2 * x1
-            c1 = wp2 * x0 - wp0 * x2
-            c2 = wp0 * x1 - wp1 * x0
-            t0 = a[p, 0] + (dp1 * x2 - dp2 * x1) + (wp1 * c2 - wp2 * c1)
-            t1 = a[p, 1] + (dp2 * x0 - dp0 * x2) + (wp2 * c0 - wp0 * c2)
-            t2 = a[p, 2] + (dp0 * x1 - dp1 * x0) + (wp0 * c1 - wp1 * c0)
-        v = qd[i]
-        if kt.jtype[i] == 1:     # Eqs. 5-7: the axis is the linear part of S
-            z0, z1, z2 = S[i, 3], S[i, 4], S[i, 5]
-            w[i, 0], w[i, 1], w[i, 2] = wp0, wp1, wp2
-            wd[i, 0], wd[i, 1], wd[i, 2] = dp0, dp1, dp2
-            a[i, 0] = t0 + 2.0 * (wp1 * z2 - wp2 * z1) * v
-            a[i, 1] = t1 + 2.0 * (wp2 * z0 - wp0 * z2) * v
-            a[i, 2] = t2 + 2.0 * (wp0 * z1 - wp1 * z0) * v
-        else:                    # Eqs. 1-3
-            z0, z1, z2 = S[i, 0], S[i, 1], S[i, 2]
-            w[i, 0], w[i, 1], w[i, 2] = wp0 + z0 * v, wp1 + z1 * v, wp2 + z2 * v
-            wd[i, 0] = dp0 + (wp1 * z2 - wp2 * z1) * v
-            wd[i, 1] = dp1 + (wp2 * z0 - wp0 * z2) * v
-            wd[i, 2] = dp2 + (wp0 * z1 - wp1 * z0) * v
-            a[i, 0], a[i, 1], a[i, 2] = t0, t1, t2
+            t0, t1, t2 = carried_acc(a[p, 0], a[p, 1], a[p, 2], dp0, dp1, dp2, wp0, wp1, wp2,
+                                     Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2])
+        slide = kt.jtype[i] == 1         # the axis: the linear part of S for a slide, else the angular
+        o = 3 if slide else 0
+        (w[i, 0], w[i, 1], w[i, 2], wd[i, 0], wd[i, 1], wd[i, 2], a[i, 0], a[i, 1], a[i, 2]) = joint_motion(
+            slide, S[i, o], S[i, o + 1], S[i, o + 2], qd[i], wp0, wp1, wp2, dp0, dp1, dp2, t0, t1, t2)
     for i in range(n):
         for r in range(3):
             f[i, r] = 0.0
             nn[i, r] = 0.0
     for i in range(n - 1, -1, -1):
-        m = kt.mass[i]
-        s0, s1, s2 = rc[i, 0], rc[i, 1], rc[i, 2]
-        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
-        d0, d1, d2 = wd[i, 0], wd[i, 1], wd[i, 2]
-        c0 = w1 * s2 - w2 * s1
-        c1 = w2 * s0 - w0 * s2
-        c2 = w0 * s1 - w1 * s0
-        F0 = m * (a[i, 0] + (d1 * s2 - d2 * s1) + (w1 * c2 - w2 * c1))
-        F1 = m * (a[i, 1] + (d2 * s0 - d0 * s2) + (w2 * c0 - w0 * c2))
-        F2 = m * (a[i, 2] + (d0 * s1 - d1 * s0) + (w0 * c1 - w1 * c0))
-        I = Iw[i]
-        Iw0 = I[0, 0] * w0 + I[0, 1] * w1 + I[0, 2] * w2
-        Iw1 = I[1, 0] * w0 + I[1, 1] * w1 + I[1, 2] * w2
-        Iw2 = I[2, 0] * w0 + I[2, 1] * w1 + I[2, 2] * w2
-        f0 = f[i, 0] + F0
-        f1 = f[i, 1] + F1
-        f2 = f[i, 2] + F2
-        n0 = nn[i, 0] + I[0, 0] * d0 + I[0, 1] * d1 + I[0, 2] * d2 + (w1 * Iw2 - w2 * Iw1) + (s1 * F2 - s2 * F1)
-        n1 = nn[i, 1] + I[1, 0] * d0 + I[1, 1] * d1 + I[1, 2] * d2 + (w2 * Iw0 - w0 * Iw2) + (s2 * F0 - s0 * F2)
-        n2 = nn[i, 2] + I[2, 0] * d0 + I[2, 1] * d1 + I[2, 2] * d2 + (w0 * Iw1 - w1 * Iw0) + (s0 * F1 - s1 * F0)
+        # the kernel's link equations, here with world-axes inertia and centre of mass
+        f0, f1, f2, n0, n1, n2 = link_wrench(kt.mass[i], Iw[i], rc[i], w[i], wd[i], a[i], f[i], nn[i])
         if kt.jtype[i] == 1:
             b[i] = S[i, 3] * f0 + S[i, 4] * f1 + S[i, 5] * f2          # Eq. 14
         else:
