@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from .kernel import _JIT
+from .kernel import _JIT, world_axis
 
 
 @nb.njit(**_JIT)
@@ -94,15 +94,7 @@ def mass_matrix_world(kt, WR, Wp, ws):
         mc[i] = m
         hc[i, 0], hc[i, 1], hc[i, 2] = m * c0, m * c1, m * c2
         # the joint's motion subspace about O
-        p = kt.parent[i]
-        e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
-        if p >= 0:
-            Rp = WR[p]
-            w0 = Rp[0, 0] * e0 + Rp[0, 1] * e1 + Rp[0, 2] * e2
-            w1 = Rp[1, 0] * e0 + Rp[1, 1] * e1 + Rp[1, 2] * e2
-            w2 = Rp[2, 0] * e0 + Rp[2, 1] * e1 + Rp[2, 2] * e2
-        else:
-            w0, w1, w2 = e0, e1, e2
+        w0, w1, w2 = world_axis(kt, WR, i)
         if kt.jtype[i] == 1:
             S[i, 0], S[i, 1], S[i, 2] = 0.0, 0.0, 0.0
             S[i, 3], S[i, 4], S[i, 5] = w0, w1, w2

@@ -21,7 +21,7 @@ import numba as nb
 import numpy as np
 
 from .contact.frames import world_from_joints
-from .kernel import _JIT, _joint_transforms
+from .kernel import _JIT, _joint_transforms, world_axis
 from .kinematics import forward_kinematics, velocities
 from .tree import KinematicTree
 
@@ -88,16 +88,11 @@ def _link_energies_k(kt, q, qd, root_z, out):
     g = kt.gravity
     for i in range(n):
         p = kt.parent[i]
-        e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
+        a0, a1, a2 = world_axis(kt, WR, i)
         if p < 0:
-            a0, a1, a2 = e0, e1, e2
             wp0 = wp1 = wp2 = 0.0
             vo0 = vo1 = vo2 = 0.0
         else:
-            Rp = WR[p]
-            a0 = Rp[0, 0] * e0 + Rp[0, 1] * e1 + Rp[0, 2] * e2
-            a1 = Rp[1, 0] * e0 + Rp[1, 1] * e1 + Rp[1, 2] * e2
-            a2 = Rp[2, 0] * e0 + Rp[2, 1] * e1 + Rp[2, 2] * e2
             wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
             d0, d1, d2 = Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2]
             vo0 = v[p, 0] + (wp1 * d2 - wp2 * d1)

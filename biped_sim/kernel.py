@@ -195,6 +195,30 @@ def _joint_transforms(kt, q, R, ph):
 # ----------------------------------------------------------------------------- h + g (Eqs. 1-14)
 
 @nb.njit(inline="always", **_JIT)
+def world_axis(kt, WR, i):
+    """Joint i's axis in world axes: its parent's world rotation times the axis (the axis
+    itself at the root, whose parent is the ground)."""
+    e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
+    p = kt.parent[i]
+    if p < 0:
+        return e0, e1, e2
+    Rp = WR[p]
+    return (Rp[0, 0] * e0 + Rp[0, 1] * e1 + Rp[0, 2] * e2,
+            Rp[1, 0] * e0 + Rp[1, 1] * e1 + Rp[1, 2] * e2,
+            Rp[2, 0] * e0 + Rp[2, 1] * e1 + Rp[2, 2] * e2)
+
+
+@nb.njit(inline="always", **_JIT)
+def parent_motion(w, wd, a, p, g):
+    """The parent's (w, wd, a) a child's recursion starts from, a 9-tuple: body p's rows, or
+    for the root (p < 0) the ground's, at rest and accelerating upward at g (which puts
+    gravity into every link, Eqs. 1-14 with q_ddot = 0)."""
+    if p < 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g
+    return w[p, 0], w[p, 1], w[p, 2], wd[p, 0], wd[p, 1], wd[p, 2], a[p, 0], a[p, 1], a[p, 2]
+
+
+@nb.njit(inline="always", **_JIT)
 def carried_acc(ap0, ap1, ap2, dp0, dp1, dp2, wp0, wp1, wp2, x0, x1, x2):
     """The acceleration of a point x fixed in a body whose origin accelerates at ap, turning
     at wp with wd = dp: ap + dp x x + wp x (wp x x) (Eqs. 3, 7), in any one set of axes."""
@@ -256,14 +280,7 @@ def _bias(kt, q, qd, gscale, ws):
     for i in range(n):
         p = kt.parent[i]
         e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
-        if p < 0:
-            wp0 = wp1 = wp2 = 0.0
-            dp0 = dp1 = dp2 = 0.0
-            ap0, ap1, ap2 = 0.0, 0.0, g
-        else:
-            wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
-            dp0, dp1, dp2 = wd[p, 0], wd[p, 1], wd[p, 2]
-            ap0, ap1, ap2 = a[p, 0], a[p, 1], a[p, 2]
+        wp0, wp1, wp2, dp0, dp1, dp2, ap0, ap1, ap2 = parent_motion(w, wd, a, p, g)
         # pdd_p + wd_p x p_hat + w_p x (w_p x p_hat), in the parent frame (Eqs. 3, 7)
         t0, t1, t2 = carried_acc(ap0, ap1, ap2, dp0, dp1, dp2, wp0, wp1, wp2, ph[i, 0], ph[i, 1], ph[i, 2])
         Ri = R[i]

@@ -13,7 +13,7 @@ A mode that locks coordinates (the support's slip y1 and pivot q1, :mod:`biped_s
 factors M restricted to the free ones; removing a coordinate from a tree keeps the
 structure, with each free coordinate's parent its nearest free ancestor (``_local_parents``).
 (Walking the chains from rows of ancestor indices instead of link by link was slower, 0.69
-against 0.61 us a factor: the two-index loads cost more than the links' latency.)
+against 0.55 us a factor: the two-index loads cost more than the links' latency.)
 
 Factor and solves are written for the contact step's stage (:func:`biped_sim.contact.solve.stage`,
 :func:`biped_sim.contact.impact.impact`) and take the same arrays as the dense

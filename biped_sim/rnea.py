@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from .kernel import _JIT, carried_acc, joint_motion, link_wrench
+from .kernel import _JIT, carried_acc, joint_motion, link_wrench, parent_motion
 
 
 @nb.njit(**_JIT)
@@ -47,14 +47,11 @@ def bias_world(kt, q, qd, WR, Wp, ws):
     g = kt.gravity
     for i in range(n):
         p = kt.parent[i]
+        wp0, wp1, wp2, dp0, dp1, dp2, ap0, ap1, ap2 = parent_motion(w, wd, a, p, g)
         if p < 0:
-            wp0 = wp1 = wp2 = 0.0
-            dp0 = dp1 = dp2 = 0.0
-            t0, t1, t2 = 0.0, 0.0, g
+            t0, t1, t2 = ap0, ap1, ap2       # the ground does not turn: nothing is carried
         else:
-            wp0, wp1, wp2 = w[p, 0], w[p, 1], w[p, 2]
-            dp0, dp1, dp2 = wd[p, 0], wd[p, 1], wd[p, 2]
-            t0, t1, t2 = carried_acc(a[p, 0], a[p, 1], a[p, 2], dp0, dp1, dp2, wp0, wp1, wp2,
+            t0, t1, t2 = carried_acc(ap0, ap1, ap2, dp0, dp1, dp2, wp0, wp1, wp2,
                                      Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2])
         slide = kt.jtype[i] == 1         # the axis: the linear part of S for a slide, else the angular
         o = 3 if slide else 0

@@ -7,7 +7,7 @@ import math
 
 import numba as nb
 
-from ..kernel import _JIT, _joint_transforms
+from ..kernel import _JIT, _joint_transforms, world_axis
 from .layout import A_AROW, A_VROW, A_ZP, A_ZROW
 
 
@@ -93,16 +93,7 @@ def point_jac_row(kt, WR, Wp, b, off, comp, row):
     j = b
     while j >= 0:
         p = kt.parent[j]
-        # joint axis in world: parent's world rotation times the axis
-        a0 = kt.axis[j, 0]
-        a1 = kt.axis[j, 1]
-        a2 = kt.axis[j, 2]
-        if p >= 0:
-            w0 = WR[p, 0, 0] * a0 + WR[p, 0, 1] * a1 + WR[p, 0, 2] * a2
-            w1 = WR[p, 1, 0] * a0 + WR[p, 1, 1] * a1 + WR[p, 1, 2] * a2
-            w2 = WR[p, 2, 0] * a0 + WR[p, 2, 1] * a1 + WR[p, 2, 2] * a2
-        else:
-            w0, w1, w2 = a0, a1, a2
+        w0, w1, w2 = world_axis(kt, WR, j)
         if kt.jtype[j] == 1:
             v = (w0, w1, w2)
             row[j] = v[comp]
