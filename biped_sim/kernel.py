@@ -114,7 +114,7 @@ class _WorkType(_RecordType):
 
 
 _record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity")
-_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc Iw rc")
+_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc Iw rc lv")
 
 
 @nb.njit(cache=True)
@@ -155,7 +155,8 @@ def workspace(n: int) -> Work:
                 M=z((n, n)), ar=z(n), b=z(n), L=z((n, n)), y=z(n), rhs=z(n), qdd=z(n),
                 kq=z((4, n)), kv=z((4, n)), pk=z((4, 2)), qs=z(n), qds=z(n),
                 locked=np.zeros(n, dtype=np.bool_), Sw=z((n, 6)), lp=np.zeros(n, dtype=np.int64),
-                loc=np.zeros(n, dtype=np.int64), Iw=z((n, 3, 3)), rc=z((n, 3)))
+                loc=np.zeros(n, dtype=np.int64), Iw=z((n, 3, 3)), rc=z((n, 3)),
+                lv=np.full(1, -1, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- small helpers

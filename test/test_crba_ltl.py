@@ -9,6 +9,8 @@ from biped_sim import kernel as K
 from biped_sim import newton_euler as ne
 from biped_sim.contact.frames import world_frames
 from biped_sim.crba import mass_matrix_world
+from biped_sim import ltl as LTL
+from biped_sim import ltl_codegen
 from biped_sim.ltl import ltl, ltl_solve
 
 from conftest import ALL_ROOTS, random_state
@@ -87,7 +89,8 @@ def test_ltl_factor_solves_like_a_dense_solve(model, root, free_name, rng):
         assert ltl(kt, M, free, ws)
         k = free.shape[0]
         L = np.zeros((k, k))
-        lp = ws.lp[:k]
+        lp = np.zeros(tree.n, dtype=np.int64)
+        LTL._local_parents(kt.parent, free, lp, np.zeros(tree.n, dtype=np.int64))
         for a in range(k):       # the factor's entries on each ancestor chain
             b = a
             while b >= 0:
@@ -103,6 +106,52 @@ def test_ltl_factor_solves_like_a_dense_solve(model, root, free_name, rng):
         np.testing.assert_allclose(out, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("root", ALL_ROOTS, ids=str)
+def test_unrolled_ltl_is_the_loops_bit_for_bit(model, root, rng):
+    """The written-out factor and solves (biped_sim.ltl_unrolled) serve the free sets of
+    point contact, surface contact and a slipping point support; a slipping flat support
+    takes the loops.  Where unrolled, the factor and every solution are the loops' exactly."""
+    tree = model.tree(root)
+    kt, ws, ws2 = K.pack(tree), K.workspace(tree.n), K.workspace(tree.n)
+    expect = {"point": LTL.LV_POINT, "surface": LTL.LV_SURFACE, "slip_point": LTL.LV_SLIP_POINT,
+              "slip": LTL.LV_LOOPS}
+    for name, want_v in expect.items():
+        free = np.array(FREE_SETS[name], dtype=np.int64)
+        k = free.shape[0]
+        for _ in range(3):
+            q, _qd = random_state(rng)
+            M, _ = _world_M(kt, ws, q)
+            assert ltl(kt, M, free, ws)
+            assert ws.lv[0] == want_v
+            assert LTL.ltl_loops(kt, M, free, ws2)
+            assert ws2.lv[0] == LTL.LV_LOOPS
+            for a in range(k):
+                b = a
+                while b >= 0:
+                    assert ws.L[a, b] == ws2.L[a, b]
+                    b = ws2.lp[b]
+            b = rng.normal(size=tree.n)
+            out, out2 = np.full(tree.n, np.nan), np.full(tree.n, np.nan)
+            ltl_solve(ws, free, b, out)
+            LTL.ltl_solve_loops(ws2, free, b, out2)
+            assert np.array_equal(out, out2)
+
+
+def test_unrolled_module_is_what_the_generator_writes(tree):
+    """biped_sim/ltl_unrolled.py is generated (python -m biped_sim.ltl_codegen) for this tree."""
+    assert ltl_codegen.TARGET.read_text() == ltl_codegen.generate(list(tree.parent))
+
+
+def test_other_topologies_take_the_loops():
+    """A tree whose parents are not the generated ones never meets the unrolled code."""
+    parent = np.array([-1, 0, 1, 1], dtype=np.int64)
+    assert LTL._variant(parent, np.arange(1, 4)) == LTL.LV_LOOPS
+    std = np.array(LTL._PARENT)
+    assert LTL._variant(std, np.arange(1, 18)) == LTL.LV_POINT
+    std[5] = 3
+    assert LTL._variant(std, np.arange(1, 18)) == LTL.LV_LOOPS
+
+
 def test_ltl_refuses_a_matrix_that_is_not_positive_definite(tree, rng):
     kt, ws = K.pack(tree), K.workspace(tree.n)
     q, _ = random_state(rng)
@@ -114,6 +163,12 @@ def test_ltl_refuses_a_matrix_that_is_not_positive_definite(tree, rng):
     bad = M.copy()
     bad[2, 2] = 0.0             # the first free coordinate: met last, after every update
     assert not ltl(kt, bad, free, ws)
+    for first in (0, 1, 2):     # the unrolled variants and the loops alike
+        f = np.arange(first, tree.n)
+        bad = M.copy()
+        bad[17, 17] = -1.0
+        assert not ltl(kt, bad, f, ws)
+        assert not LTL.ltl_loops(kt, bad, f, ws)
 
 
 @pytest.mark.parametrize("root", ALL_ROOTS, ids=str)
