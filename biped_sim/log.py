@@ -9,7 +9,6 @@ angles [rad], heights and positions [m] (world frame), powers [W].
 from __future__ import annotations
 
 import numba as nb
-import numpy as np
 
 from . import contact as C
 from .kernel import _JIT
@@ -44,11 +43,6 @@ def mode_name(code: int) -> str:
 
 
 @nb.njit(**_JIT)
-def _pt(WR, Wp, b, off, out):
-    C.point_world(WR, Wp, b, off, out)
-
-
-@nb.njit(**_JIT)
 def log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_right, t_ns, WR, Wp, log, log_n):
     """Append one log row (LOG_NAMES) for the state at the start of a period under ``tau``.
     WR, Wp must hold the world frames of ``q`` (as after the controller)."""
@@ -56,7 +50,6 @@ def log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_r
     i = log_n[0]
     if i >= log.shape[0]:
         return
-    P = np.empty(3)
     pin = 0.0
     pabs = 0.0
     ppos = 0.0
@@ -69,13 +62,11 @@ def log_step(kt, geo, q, qd, tau, mode, W_p_root, head_body, head_off, support_r
     log[i, L_T] = t_ns
     log[i, L_Q8] = q[8]
     log[i, L_QD8] = qd[8]
-    _pt(WR, Wp, head_body, head_off, P)
-    log[i, L_HEADZ] = P[2] + W_p_root[2]
-    log[i, L_HEADY] = P[1] + W_p_root[1]
+    log[i, L_HEADZ] = C.point_row(WR, Wp, head_body, head_off, 2) + W_p_root[2]
+    log[i, L_HEADY] = C.point_row(WR, Wp, head_body, head_off, 1) + W_p_root[1]
     # waist height: the pelvis centre of mass (body 4)
-    _pt(WR, Wp, 4, kt.com[4], P)
-    log[i, L_WAISTZ] = P[2] + W_p_root[2]
-    log[i, L_PELVY] = P[1] + W_p_root[1]
+    log[i, L_WAISTZ] = C.point_row(WR, Wp, 4, kt.com[4], 2) + W_p_root[2]
+    log[i, L_PELVY] = C.point_row(WR, Wp, 4, kt.com[4], 1) + W_p_root[1]
     log[i, L_PIN] = pin
     log[i, L_PABS] = pabs
     log[i, L_PPOS] = ppos

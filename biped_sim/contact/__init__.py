@@ -43,7 +43,7 @@ module             stage
 """
 
 from .advance import advance
-from .frames import frames_at, point_bias_acc, point_jac_row, point_world, world_frames
+from .frames import frames_at, point_bias_acc, point_jac_row, point_row, point_world, world_frames
 from .impact import impact
 from .layout import (ST_EVALS, ST_HALVINGS, ST_LEN, ST_STAGES, ST_MAX_ERR, ST_OVER, ST_SHORT, AIR, B_CON, B_FRIC, B_IMPACT, B_INPUT, B_LEN, B_PULLI, B_PULLMIN, B_PULLT, B_STOP,
                      B_STOPIMP, B_VISC, EV_FREE_SLIP, EV_FREE_STICK, EV_INCONSISTENT, EV_LIFTOFF,
@@ -64,7 +64,7 @@ from .solve import stage
 from .state import HybridState, Modes, Scratch, scratch
 
 __all__ = [
-    "advance", "impact", "stage", "free_set", "world_frames", "frames_at", "point_world", "point_jac_row", "point_bias_acc",
+    "advance", "impact", "stage", "free_set", "world_frames", "frames_at", "point_world", "point_row", "point_jac_row", "point_bias_acc",
     "Geo", "CWork", "cworkspace", "HybridState", "Scratch", "scratch", "Modes",
     "AIR", "STICK", "SLIP",
     "M_Y1", "M_Q1", "M_SS", "M_CT", "M_CH", "M_FT", "M_FS", "M_AP", "M_AIRBORNE", "M_JUSTLEFT", "M_PULL",

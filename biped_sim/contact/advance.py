@@ -9,7 +9,8 @@ import numba as nb
 
 from ..kernel import _JIT
 from .checks import _force_checks, _note_releases, _pull_books
-from .events import _cache_hit, _cache_store, _event_values, _fall_check, _hermite_root, _touchdown_root
+from .events import (_cache_hit, _cache_store, _event_slope, _event_values, _fall_check, _hermite_root,
+                     _touchdown_root)
 from .frames import frames_at
 from .impact import _hold, _lock_support, _stick_support, impact
 from .integrate import _integrate_rest, _stage_powers
@@ -120,7 +121,7 @@ def advance(kt, geo, hs, tau, dt, sc):
                 g0[c] = cw.gcache[c]
                 d0[c] = cw.dcache[c]
         else:
-            _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos)
+            _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos, False)
         for c in range(N_EVCAND):
             base[c] = 0.0
         for c in range(G_FREE, G_FREE + 2):
@@ -180,7 +181,7 @@ def advance(kt, geo, hs, tau, dt, sc):
             if mode[M_Y1] == 1 or not finite:
                 return R_NONFINITE, t
             # finite but wild without a slipping support: integrated on (no ill-posed slip to stop)
-        _event_values(kt, geo, q1, v1, mode, fs, ws, cw, g1, d1, ispos)
+        _event_values(kt, geo, q1, v1, mode, fs, ws, cw, g1, d1, ispos, False)
         g1_end = A[A_G1END, :N_EVCAND]      # the end values as computed (for the cache)
         for c in range(N_EVCAND):
             g1_end[c] = g1[c]
@@ -194,6 +195,10 @@ def advance(kt, geo, hs, tau, dt, sc):
             if ispos[c] == 1:
                 if c < G_FREE + 2 and g1[c] > -TOL_G and g0[c] <= 0.0:
                     continue            # a point resting on the floor after lift-off
+                if c < G_FREE + 2 or c == G_SUP_POINT:
+                    # the heights' slopes, left out of the event values until needed
+                    _event_slope(kt, geo, q0, v0, fs, ws, cw, c, d0)
+                    _event_slope(kt, geo, q1, v1, fs, ws, cw, c, d1)
                 if c < G_FREE + 2:
                     frac = _touchdown_root(g0[c], d0[c], g1[c], d1[c], h)
                 else:

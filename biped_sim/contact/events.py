@@ -6,21 +6,28 @@ of the event values at the end of the last interval."""
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
 from ..kernel import _JIT
-from .frames import _point_zv, frames_at, point_bias_acc, point_jac_row, point_world
-from .layout import (A_CHKZV, A_EVZV, A_FALLP, FS_ROOTZ, G_FREE, G_FREE_SLIP, G_SUP_POINT, G_SUP_SLIP, M_AP, M_CT,
+from .frames import _point_acc, _point_z, _point_zv, frames_at
+from .layout import (A_CHKZV, A_EVZV, FS_ROOTZ, G_FREE, G_FREE_SLIP, G_SUP_POINT, G_SUP_SLIP, M_AP, M_CT,
                      M_FS, M_Q1, M_SS, M_Y1, N_EVCAND, R_DONE, R_FALL_HEAD, R_FALL_LINK, ST_EVALS, _free_slipping)
 from .stops import stop_event_values
 
 
 @nb.njit(**_JIT)
-def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
+def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos, slopes=True):
     """Event functions g (they cross from >= 0 to < 0 at the event), derivatives gd, kind flag
     (is_pos 1: a position, located on the Hermite interpolant; 0: a velocity, linearly),
-    in the slots G_* (np.inf where the event cannot happen in this mode)."""
+    in the slots G_* (np.inf where the event cannot happen in this mode).
+
+    ``slopes`` False leaves the slopes of the sole points' heights (G_FREE, G_FREE + 1,
+    G_SUP_POINT) NaN, to be computed by :func:`_event_slope` only for an event that triggers:
+    a height is one point, its slope a walk down the point's chain, and most intervals
+    trigger nothing (the same numbers either way, from the same frames)."""
     cw.stats[ST_EVALS] += 1.0
     frames_at(kt, q, ws, cw)
     rootz = fs[FS_ROOTZ]
@@ -31,14 +38,22 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
         is_pos[c] = 1
     for pt in range(2):
         if mode[M_CT + pt] == 0:
-            _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
-            g[G_FREE + pt] = zv[0]
-            gd[G_FREE + pt] = zv[1]
+            if slopes:
+                _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
+                g[G_FREE + pt] = zv[0]
+                gd[G_FREE + pt] = zv[1]
+            else:
+                g[G_FREE + pt] = _point_z(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[pt]) + rootz
+                gd[G_FREE + pt] = np.nan
     if mode[M_Q1] == 1:
         other = 1 if geo.pivot_is_toe else 0
-        _point_zv(kt, cw, geo.sup_body, geo.pts_sup[other], qd, rootz, zv)
-        g[G_SUP_POINT] = zv[0]
-        gd[G_SUP_POINT] = zv[1]
+        if slopes:
+            _point_zv(kt, cw, geo.sup_body, geo.pts_sup[other], qd, rootz, zv)
+            g[G_SUP_POINT] = zv[0]
+            gd[G_SUP_POINT] = zv[1]
+        else:
+            g[G_SUP_POINT] = _point_z(cw.WR, cw.Wp, geo.sup_body, geo.pts_sup[other]) + rootz
+            gd[G_SUP_POINT] = np.nan
     if mode[M_Y1] == 1:
         g[G_SUP_SLIP] = mode[M_SS] * qd[0]
         is_pos[G_SUP_SLIP] = 0
@@ -50,6 +65,22 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos):
         g[G_FREE_SLIP] = mode[M_FS] * zv[2]
         is_pos[G_FREE_SLIP] = 0
     stop_event_values(geo, q, qd, mode, g, gd)
+
+
+@nb.njit(**_JIT)
+def _event_slope(kt, geo, q, qd, fs, ws, cw, c, gd):
+    """Fill gd[c], the slope [m/s] of the height event c (G_FREE + pt or G_SUP_POINT) at the
+    state (q, q_dot), if :func:`_event_values` left it NaN (``slopes`` False)."""
+    if not math.isnan(gd[c]):
+        return
+    frames_at(kt, q, ws, cw)
+    zv = cw.adv[A_EVZV, :3]
+    if c == G_SUP_POINT:
+        other = 1 if geo.pivot_is_toe else 0
+        _point_zv(kt, cw, geo.sup_body, geo.pts_sup[other], qd, fs[FS_ROOTZ], zv)
+    else:
+        _point_zv(kt, cw, geo.foot_body, geo.pts_free[c - G_FREE], qd, fs[FS_ROOTZ], zv)
+    gd[c] = zv[1]
 
 
 @nb.njit(**_JIT)
@@ -110,16 +141,15 @@ def _touchdown_root(g0, d0, g1, d1, h):
 @nb.njit(**_JIT)
 def _fall_check(kt, geo, cw, rootz):
     """R_FALL_LINK if a link point other than a sole point is below the floor, R_FALL_HEAD
-    if the head top is below the configured height, else R_DONE.  Frames in cw."""
-    P = cw.adv[A_FALLP, :3]
+    if the head top is below the configured height, else R_DONE.  Frames in cw.  Only the
+    heights are needed: :func:`point_world`'s z row, the same sum."""
     for c in range(geo.check_body.shape[0]):
-        point_world(cw.WR, cw.Wp, geo.check_body[c], geo.check_off[c], P)
-        if P[2] + rootz < 0.0:
+        if _point_z(cw.WR, cw.Wp, geo.check_body[c], geo.check_off[c]) + rootz < 0.0:
             return R_FALL_LINK
-    point_world(cw.WR, cw.Wp, geo.head_body, geo.head_off, P)
-    if P[2] + rootz < geo.fall_head_z:
+    if _point_z(cw.WR, cw.Wp, geo.head_body, geo.head_off) + rootz < geo.fall_head_z:
         return R_FALL_HEAD
     return R_DONE
+
 
 
 @nb.njit(**_JIT)
@@ -131,13 +161,7 @@ def _resting_and_pressing(kt, geo, q, qd, ws, cw, body, off, rootz):
     _point_zv(kt, cw, body, off, qd, rootz, zv)
     if zv[0] > 1e-9 or zv[1] > 1e-9:
         return False
-    n = q.shape[0]
-    row = np.empty(n)
-    point_jac_row(kt, cw.WR, cw.Wp, body, off, 2, row)
-    az = point_bias_acc(kt, ws, cw.WR, body, off, 2)
-    for j in range(n):
-        az += row[j] * cw.qdd[j]
-    return az < 0.0
+    return _point_acc(kt, geo, ws, cw, body, off, 2, cw.qdd) < 0.0
 
 
 @nb.njit(**_JIT)

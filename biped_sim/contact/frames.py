@@ -81,6 +81,19 @@ def point_world(WR, Wp, b, off, out):
         out[r] = Wp[b, r] + WR[b, r, 0] * off[0] + WR[b, r, 1] * off[1] + WR[b, r, 2] * off[2]
 
 
+@nb.njit(inline="always", **_JIT)
+def point_row(WR, Wp, b, off, r):
+    """Row r (0 x, 1 y, 2 z) of :func:`point_world`, the same sum [m]."""
+    return Wp[b, r] + WR[b, r, 0] * off[0] + WR[b, r, 1] * off[1] + WR[b, r, 2] * off[2]
+
+
+@nb.njit(inline="always", **_JIT)
+def _point_z(WR, Wp, b, off):
+    """The world height [m] of a point of body b (tree ground frame), for the tests that
+    need only heights."""
+    return point_row(WR, Wp, b, off, 2)
+
+
 @nb.njit(**_JIT)
 def point_jac_row(kt, WR, Wp, b, off, comp, row):
     """Row ``comp`` (0 x, 1 y, 2 z) of the world position Jacobian of a point of body b."""
