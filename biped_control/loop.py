@@ -457,9 +457,11 @@ class ClosedLoop:
             self._state_events[periods] = len(pl.events)      # the last state: every event
             self._books[pl.t_ns // pl.dt_ns] = (pl.books, pl.support_pull)
             self.ready_ns = pl.t_ns
-            trace = LoopTrace(rows=self._tr[:periods].copy(), state_events=self._state_events[:periods + 1].copy(),
+            # views, not copies: rows once written are never written again (a copy of a 30 s
+            # log is 40 MB, 47 ms: 2% of the walk)
+            trace = LoopTrace(rows=self._tr[:periods], state_events=self._state_events[:periods + 1],
                               books=dict(self._books), exchanges=list(self._tr_exchanges),
                               book_every=self.book_every)
-        return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])].copy(), interrupted=interrupted,
+        return LoopResult(plant=pl, log=self.log[: int(self._log_n[0])], interrupted=interrupted,
                           vision=self.vision.stats() if self.vision is not None else None,
                           exchanges=list(self.exchanges), trace=trace)

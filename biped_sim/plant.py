@@ -29,7 +29,7 @@ from .energy import link_energies_packed
 from .errors import BipedSimError, ConfigError, StateError
 from .kinematics import forward_kinematics, point_position
 from .model import Model
-from .reroot import reroot
+from .reroot import reroot_k
 from .tree import KinematicTree, Root, other
 
 
@@ -244,7 +244,7 @@ class Plant:
         self._sc = C.scratch(model.tree(root).n)
         self.modes = C.Modes(self._hs.mode)   # the contact mode by name
         self._pending_exchange = False
-        self._event_fields: dict = {}       # _decode_event's (kind, arg, root) -> fields
+        self._event_fields: dict = {}       # _decode_event's root -> (kind, arg) -> fields
         self.on_exchange = None   # callback(plant, t_ns) run just before a re-rooting exchange
         self._per_root: dict = {}           # _set_root's (kt, geo, scratch) of each root met
         self._set_root(root, q, qd, W_p_root)
@@ -283,7 +283,14 @@ class Plant:
         self._stop_index = {(st.joint, st.upper): k for k, st in enumerate(self.stops)}
 
     def _support_y(self) -> float:
-        return float(point_position(self.tree, q=self.q, point=f"{self.root.side}_ankle", W_p_root=self.W_p_root)[1])
+        return float(self.point(f"{self.root.side}_ankle")[1])
+
+    def _frames_k(self) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled world frames (WR (n, 3, 3), Wp (n, 3); ground frame at the origin) of
+        the current state, as the step computes them (:func:`biped_sim.contact.frames_at`:
+        kept with the coordinates they belong to).  Views of the workspace."""
+        C.frames_at(self.kt, self.q, self._sc.ws, self._sc.cw)
+        return self._sc.cw.WR, self._sc.cw.Wp
 
     # ------------------------------------------------------------------ state queries
     @property
@@ -359,8 +366,15 @@ class Plant:
         return self.link_energies().E_Q
 
     def point(self, name: str) -> np.ndarray:
-        """World position (3,) [m] of a named point (head_top, left_toe, ...)."""
-        return point_position(self.tree, q=self.q, point=name, W_p_root=self.W_p_root)
+        """World position (3,) [m] of a named point (head_top, left_toe, ...): from the step's
+        compiled frames (:func:`biped_sim.kinematics.point_position` to rounding)."""
+        return self.W_p_root + self._ground_point(name)
+
+    def _ground_point(self, name: str) -> np.ndarray:
+        """A named point (3,) [m] in the tree's ground frame (the world less W_p_root)."""
+        b, off = self.tree.point(name)
+        WR, Wp = self._frames_k()
+        return Wp[b] + WR[b] @ np.asarray(off, dtype=float)
 
     def anatomical(self) -> tuple[tuple, np.ndarray, np.ndarray]:
         """(joint names, angles [rad], rates [rad/s]) of the 16 anatomical joints, pelvis-outward."""
@@ -507,17 +521,24 @@ class Plant:
 
     def record_events(self, rows: np.ndarray) -> None:
         """Append the kernel events ``rows`` (t_ns, kind, arg), met with the current root."""
-        for t_ns, kind, arg in rows:
-            self.events.append(self._decode_event(int(t_ns), int(kind), int(arg)))
+        # one decoding per (kind, arg) of this root, and Python ints from one tolist(): a walk
+        # records about 6000 events, 2-3 us each through _decode_event
+        fields_of = self._event_fields.setdefault(self.root, {})
+        append = self.events.append
+        for t_ns, kind, arg in rows.tolist():
+            fields = fields_of.get((kind, arg))
+            if fields is None:
+                fields = fields_of[(kind, arg)] = self._event_text(kind, arg)
+            append(Event(t_ns, *fields))
 
     def _decode_event(self, t_ns: int, kind: int, arg: int) -> Event:
         """The one decoder of a kernel event (``C.EVENT_NAMES``) into an :class:`Event`.
         What it says depends on the kind, its argument and the root only, so it is worked
         out once per such triple (a walk meets a few dozen, hundreds of times each)."""
-        key = (kind, arg, self.root)
-        fields = self._event_fields.get(key)
+        fields_of = self._event_fields.setdefault(self.root, {})
+        fields = fields_of.get((kind, arg))
         if fields is None:
-            fields = self._event_fields[key] = self._event_text(kind, arg)
+            fields = fields_of[(kind, arg)] = self._event_text(kind, arg)
         return Event(t_ns, *fields)
 
     def _event_text(self, kind: int, arg: int) -> tuple[str, str, str]:
@@ -606,7 +627,8 @@ class Plant:
         old_pivot = self.root.pivot
         old_slip, old_ss = old.support_slipping, old.support_slip_sign
         new_tree = self.model.tree(Root(new_side, pivot))
-        rr = reroot(self.tree, new_tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+        WR, Wp = self._frames_k()
+        rr = reroot_k(self.tree, new_tree, kt=self.kt, q=self.q, qd=self.qd, W_p_root=self.W_p_root, WR=WR, Wp=Wp)
         stops_active = {k: old.stop(k) for k in range(len(self.stops))}
         self._set_root(Root(new_side, pivot), rr.q, rr.qd, rr.W_p_root)
         nm = C.Modes(np.zeros(C.MODE_LEN, dtype=np.int64))
@@ -633,8 +655,7 @@ class Plant:
         if nm.free_tangential == C.STICK and nm.free_contact:
             pt = "toe" if nm.stick_point == 0 else "heel"
             # anchor in the new tree's ground frame
-            self._hs.fs[C.FS_ANCHOR] = float(point_position(self.tree, q=self.q, point=f"{other(new_side)}_{pt}",
-                                                            W_p_root=np.zeros(3))[1])
+            self._hs.fs[C.FS_ANCHOR] = float(self._ground_point(f"{other(new_side)}_{pt}")[1])
         self._pending_exchange = False
         self.steps += 1
         self.exchange_times_ns.append(t_ns)
@@ -648,7 +669,8 @@ class Plant:
         m = hs.mode.copy()
         pivot = "heel" if self.root.pivot == "toe" else "toe"
         new_tree = self.model.tree(Root(self.root.side, pivot))
-        rr = reroot(self.tree, new_tree, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
+        WR, Wp = self._frames_k()
+        rr = reroot_k(self.tree, new_tree, kt=self.kt, q=self.q, qd=self.qd, W_p_root=self.W_p_root, WR=WR, Wp=Wp)
         anchor_world = hs.fs[C.FS_ANCHOR] + self.W_p_root[1]
         self._set_root(Root(self.root.side, pivot), rr.q, rr.qd, rr.W_p_root)
         hs.mode[:] = m

@@ -15,7 +15,7 @@ from biped_sim import kernel as K
 from biped_sim.energy import link_energies
 from biped_sim.kinematics import forward_kinematics, velocities
 from biped_sim.plant import Plant
-from biped_sim.reroot import reroot
+from biped_sim.reroot import reroot, reroot_k
 from biped_sim.tree import PRISMATIC, REVOLUTE, KinematicTree, Root
 
 G = 9.81
@@ -275,6 +275,26 @@ def test_reroot_preserves_poses_velocities_and_energy(model, rng, new):
     assert eb.E_k == pytest.approx(ea.E_k, rel=1e-13)
     assert eb.E_v == pytest.approx(0.5 * float(np.sum(old.mass * np.einsum("ni,ni->n", v_kept, v_kept))), rel=1e-13)
     assert eb.E_p == pytest.approx(ea.E_p, rel=1e-13, abs=1e-12)
+
+
+def test_compiled_reroot_is_the_readable_one(model, rng):
+    """The plant's reroot_k (from the step's compiled frames) gives reroot's state to
+    rounding, for every pair of roots (exchanges and repivots)."""
+    roots = [Root(s, p) for s in ("left", "right") for p in ("toe", "heel")]
+    for a in roots:
+        old = model.tree(a)
+        kt, ws, cw = K.pack(old), K.workspace(old.n), C.cworkspace(old.n)
+        for b in roots:
+            new = model.tree(b)
+            for _ in range(3):
+                q, qd = rng.normal(size=18) * 0.4, rng.normal(size=18)
+                W_p_root = rng.normal(size=3)
+                C.frames_at(kt, q, ws, cw)
+                r1 = reroot(old, new, q=q, qd=qd, W_p_root=W_p_root)
+                r2 = reroot_k(old, new, kt=kt, q=q, qd=qd, W_p_root=W_p_root, WR=cw.WR, Wp=cw.Wp)
+                for x, y in ((r1.q, r2.q), (r1.qd, r2.qd), (r1.W_p_root, r2.W_p_root)):
+                    np.testing.assert_allclose(y, x, rtol=0, atol=1e-13)
+                assert r2.lost_pivot_vz == pytest.approx(r1.lost_pivot_vz, abs=1e-13)
 
 
 def test_reroot_with_sticking_pivot_is_exact(model, rng):
