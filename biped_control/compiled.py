@@ -58,6 +58,9 @@ def tree_points(tree: KinematicTree, params: ControlParams) -> tuple[int, np.nda
 
 
 HEAD_CHAIN_ARR = np.array(HEAD_CHAIN, dtype=np.int64)
+#: the controller's scratch row (``row``) holds n + ROW_EXTRA entries: a Jacobian row, then
+#: the reference, the force and psi (3 each)
+ROW_EXTRA = 9
 
 
 @nb.njit(**_JIT)
@@ -186,12 +189,15 @@ def torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_
     """tau (n,) of Eq. 24 for the head point ``head`` (3,) [m, world]; WR, Wp: the world
     frames of ``q`` (root at the origin)."""
     n = q.shape[0]
-    ref = np.empty(3)
+    if row.shape[0] < n + ROW_EXTRA:
+        raise ValueError("torque_at_head_k: row must hold n + ROW_EXTRA entries")
+    # the reference, the force and psi in head axes in row's tail (nothing allocated a period)
+    ref = row[n:n + 3]
     reference_k(q, W_p_root, t, t2, W_start, p, iv, ref_off, WR, Wp, ref)
-    force = np.empty(3)
+    force = row[n + 3:n + 6]
     if iv[I_AXES] == 1:
         # head-fixed axes: psi and the force in the head frame, mapped back to W
-        Hpsi = np.empty(3)
+        Hpsi = row[n + 6:n + 9]
         for r in range(3):
             acc = 0.0
             for c in range(3):

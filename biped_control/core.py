@@ -29,7 +29,7 @@ from biped_sim import kernel as K
 from biped_sim.contact import world_frames
 from biped_sim.tree import Root
 
-from .compiled import (I_REF, P_OFF, combined_torque_est_k, combined_torque_k, pack_params, reference_k,
+from .compiled import (I_REF, P_OFF, ROW_EXTRA, combined_torque_est_k, combined_torque_k, pack_params, reference_k,
                        root_change_shift, support_reference_k)
 from .head_feedback import HeadFeedback
 from .params import ControlParams
@@ -47,7 +47,7 @@ class ControllerCore:
         self.ws = K.workspace(n)
         self.WR = np.zeros((n, 3, 3))
         self.Wp = np.zeros((n, 3))
-        self.row = np.zeros(n)
+        self.row = np.zeros(n + ROW_EXTRA)
         self.tau = np.zeros(n)
         self.qc = np.zeros(n)
         self.head_kin = np.zeros(3)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from biped_control.combined import combined_torque
-from biped_control.compiled import combined_torque_k, pack_params, tree_points
+from biped_control.compiled import ROW_EXTRA, combined_torque_k, pack_params, tree_points
 from biped_control.feedforward import feedforward_torque
 from biped_control.params import control_params
 from biped_control.visual_lifting import Reference, support_reference, visual_lifting_torque
@@ -43,9 +43,13 @@ def test_compiled_matches_reference(model, rng, over, side):
             a = combined_torque(tree, q=q, W_p_root=W_root, t=t, ref=ref, free_floating=floating, params=cp)
             b = np.zeros(18)
             combined_torque_k(kt, q, W_root, t, t2, ref.W_p_start.copy(), side == "right", floating, P, IV,
-                              np.int64(hb), hoff, roff, ws, np.zeros((18, 3, 3)), np.zeros((18, 3)), np.zeros(18), b)
+                              np.int64(hb), hoff, roff, ws, np.zeros((18, 3, 3)), np.zeros((18, 3)), np.zeros(18 + ROW_EXTRA),
+                              b)
             assert np.abs(a - b).max() < 1e-11
             assert a[0] == 0.0 and a[1] == 0.0
+    with pytest.raises(ValueError, match="ROW_EXTRA"):      # a scratch row without its tail
+        combined_torque_k(kt, q, W_root, t, t2, ref.W_p_start.copy(), side == "right", True, P, IV, np.int64(hb),
+                          hoff, roff, ws, np.zeros((18, 3, 3)), np.zeros((18, 3)), np.zeros(18), b)
 
 
 def test_visual_lifting_is_jacobian_transpose_of_the_head_force(model, rng):

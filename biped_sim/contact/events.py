@@ -157,6 +157,8 @@ def _resting_and_pressing(kt, geo, q, qd, ws, cw, body, off, rootz):
     """True if a sole point not in contact lies on the floor (z, z_dot ~ 0) while the
     current accelerations (cw.qdd) would push it into the floor: the mode without
     that contact is inconsistent and the contact must be active."""
+    if _point_z(cw.WR, cw.Wp, body, off) + rootz > 1e-9:
+        return False            # clear of the floor (the cheap test first: the same height)
     zv = cw.adv[A_CHKZV, :3]
     _point_zv(kt, cw, body, off, qd, rootz, zv)
     if zv[0] > 1e-9 or zv[1] > 1e-9:
