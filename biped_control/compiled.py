@@ -12,8 +12,8 @@ import math
 import numba as nb
 import numpy as np
 
-from biped_sim.contact import point_jac_row, point_world, world_frames
-from biped_sim.kernel import _JIT, _joint_transforms
+from biped_sim.contact import point_row, point_world, world_frames
+from biped_sim.kernel import _JIT, _joint_transforms, world_axis
 from biped_sim.tree import HEAD_CHAIN, KinematicTree
 
 from .params import ControlParams
@@ -184,6 +184,39 @@ def support_shift_k(kt, q, b_new, off_new, b_old, off_old, ws, WR, Wp, out):
 
 
 @nb.njit(**_JIT)
+def head_chain_torque(kt, WR, Wp, b, off, force, tau):
+    """tau[j] += J_h[:, j] . force [N m] for the joints j of the head chain (HEAD_CHAIN), J_h the
+    world position Jacobian of the point ``off`` of body b (Eq. 17's J_h^T f): its three rows
+    in one walk down the point's chain, each entry the sum point_jac_row's rows give, added
+    in the same order (x, y, z)."""
+    P0 = point_row(WR, Wp, b, off, 0)
+    P1 = point_row(WR, Wp, b, off, 1)
+    P2 = point_row(WR, Wp, b, off, 2)
+    f0, f1, f2 = force[0], force[1], force[2]
+    j = b
+    while j >= 0:
+        inside = False
+        for a in range(HEAD_CHAIN_ARR.shape[0]):
+            if HEAD_CHAIN_ARR[a] == j:
+                inside = True
+        if inside:
+            w0, w1, w2 = world_axis(kt, WR, j)
+            if kt.jtype[j] == 1:
+                c0, c1, c2 = w0, w1, w2
+            else:
+                d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
+                c0 = w1 * d2 - w2 * d1
+                c1 = w2 * d0 - w0 * d2
+                c2 = w0 * d1 - w1 * d0
+            t = tau[j]
+            t += c0 * f0
+            t += c1 * f1
+            t += c2 * f2
+            tau[j] = t
+        j = kt.parent[j]
+
+
+@nb.njit(**_JIT)
 def torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_floating, p, iv, head_body,
                      head_off, ref_off, WR, Wp, row, tau):
     """tau (n,) of Eq. 24 for the head point ``head`` (3,) [m, world]; WR, Wp: the world
@@ -214,11 +247,7 @@ def torque_at_head_k(kt, q, W_p_root, head, t, t2, W_start, support_right, free_
         force[2] = p[P_KPZ] * (p[P_PSIZ] - (head[2] - ref[2]))
     for j in range(n):
         tau[j] = 0.0
-    for comp in range(3):
-        point_jac_row(kt, WR, Wp, head_body, head_off, comp, row)
-        for a in range(HEAD_CHAIN_ARR.shape[0]):
-            j = HEAD_CHAIN_ARR[a]
-            tau[j] += row[j] * force[comp]
+    head_chain_torque(kt, WR, Wp, head_body, head_off, force, tau)
     tau[1] = 0.0
     # feedforward, Eqs. 18-23
     D = p[P_D]
