@@ -43,6 +43,18 @@ def mass_matrix_world(kt, WR, Wp, ws):
     joints' motion subspaces into ws.Sw (n, 6) (angular, then linear part), and for
     :func:`biped_sim.rnea.bias_world` each body's rotational inertia about its centre of
     mass in world axes, ws.Iw (n, 3, 3), and its centre of mass from its origin, ws.rc (n, 3)."""
+    if kt.principal:
+        _mass_matrix_world(kt, WR, Wp, ws, True)
+    else:
+        _mass_matrix_world(kt, WR, Wp, ws, False)
+
+
+@nb.njit(inline="always", **_JIT)
+def _mass_matrix_world(kt, WR, Wp, ws, principal):
+    """:func:`mass_matrix_world`, written once and inlined twice: ``principal`` (a constant
+    where inlined) True leaves the products with the zero entries of the links' diagonal
+    inertias out of R I (the same numbers: the terms left out are exact zeros; 0.95 -> 0.83
+    us), which a test inside the loop over the bodies would cost back."""
     n = kt.mass.shape[0]
     Ic, hc, mc, M, S, Iw, rc = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw, ws.Iw, ws.rc
     for r in range(n):
@@ -61,15 +73,20 @@ def mass_matrix_world(kt, WR, Wp, ws):
         c1 = Wp[i, 1] + r1
         c2 = Wp[i, 2] + r2
         # A = R I, then R I R^T (symmetric: the upper triangle, mirrored)
-        a00 = Ri[0, 0] * I[0, 0] + Ri[0, 1] * I[1, 0] + Ri[0, 2] * I[2, 0]
-        a01 = Ri[0, 0] * I[0, 1] + Ri[0, 1] * I[1, 1] + Ri[0, 2] * I[2, 1]
-        a02 = Ri[0, 0] * I[0, 2] + Ri[0, 1] * I[1, 2] + Ri[0, 2] * I[2, 2]
-        a10 = Ri[1, 0] * I[0, 0] + Ri[1, 1] * I[1, 0] + Ri[1, 2] * I[2, 0]
-        a11 = Ri[1, 0] * I[0, 1] + Ri[1, 1] * I[1, 1] + Ri[1, 2] * I[2, 1]
-        a12 = Ri[1, 0] * I[0, 2] + Ri[1, 1] * I[1, 2] + Ri[1, 2] * I[2, 2]
-        a20 = Ri[2, 0] * I[0, 0] + Ri[2, 1] * I[1, 0] + Ri[2, 2] * I[2, 0]
-        a21 = Ri[2, 0] * I[0, 1] + Ri[2, 1] * I[1, 1] + Ri[2, 2] * I[2, 1]
-        a22 = Ri[2, 0] * I[0, 2] + Ri[2, 1] * I[1, 2] + Ri[2, 2] * I[2, 2]
+        if principal:
+            a00, a01, a02 = Ri[0, 0] * I[0, 0], Ri[0, 1] * I[1, 1], Ri[0, 2] * I[2, 2]
+            a10, a11, a12 = Ri[1, 0] * I[0, 0], Ri[1, 1] * I[1, 1], Ri[1, 2] * I[2, 2]
+            a20, a21, a22 = Ri[2, 0] * I[0, 0], Ri[2, 1] * I[1, 1], Ri[2, 2] * I[2, 2]
+        else:
+            a00 = Ri[0, 0] * I[0, 0] + Ri[0, 1] * I[1, 0] + Ri[0, 2] * I[2, 0]
+            a01 = Ri[0, 0] * I[0, 1] + Ri[0, 1] * I[1, 1] + Ri[0, 2] * I[2, 1]
+            a02 = Ri[0, 0] * I[0, 2] + Ri[0, 1] * I[1, 2] + Ri[0, 2] * I[2, 2]
+            a10 = Ri[1, 0] * I[0, 0] + Ri[1, 1] * I[1, 0] + Ri[1, 2] * I[2, 0]
+            a11 = Ri[1, 0] * I[0, 1] + Ri[1, 1] * I[1, 1] + Ri[1, 2] * I[2, 1]
+            a12 = Ri[1, 0] * I[0, 2] + Ri[1, 1] * I[1, 2] + Ri[1, 2] * I[2, 2]
+            a20 = Ri[2, 0] * I[0, 0] + Ri[2, 1] * I[1, 0] + Ri[2, 2] * I[2, 0]
+            a21 = Ri[2, 0] * I[0, 1] + Ri[2, 1] * I[1, 1] + Ri[2, 2] * I[2, 1]
+            a22 = Ri[2, 0] * I[0, 2] + Ri[2, 1] * I[1, 2] + Ri[2, 2] * I[2, 2]
         cc = c0 * c0 + c1 * c1 + c2 * c2
         k00 = a00 * Ri[0, 0] + a01 * Ri[0, 1] + a02 * Ri[0, 2]
         k01 = a00 * Ri[1, 0] + a01 * Ri[1, 1] + a02 * Ri[1, 2]

@@ -96,7 +96,8 @@ def _record(cls, typ, fields: str, **kw):
 
 
 class KTree(Record):
-    """The tree's arrays, as :func:`pack` makes them."""
+    """The tree's arrays, as :func:`pack` makes them, and ``principal``: every link's
+    inertia is diagonal in its frame."""
 
 
 class Work(Record):
@@ -113,7 +114,7 @@ class _WorkType(_RecordType):
     pass
 
 
-_record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity")
+_record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity principal")
 _record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc Iw rc lv")
 
 
@@ -143,8 +144,17 @@ def pack(tree: KinematicTree) -> KTree:
         parent=c(tree.parent, np.int64), jtype=c(tree.jtype, np.int64), axis=c(tree.axis, np.float64),
         p_hat=c(tree.p_hat, np.float64), mass=c(tree.mass, np.float64), com=c(tree.com, np.float64),
         inertia=c(tree.inertia, np.float64), damping=c(tree.damping, np.float64),
-        gravity=float(tree.gravity),
+        gravity=float(tree.gravity), principal=_principal(tree.inertia),
     )
+
+
+def _principal(inertia) -> bool:
+    """Every link's inertia (n, 3, 3) is diagonal in its own frame (principal axes, as the
+    model's links are): :func:`biped_sim.crba.mass_matrix_world` then leaves out the
+    products with the zero entries."""
+    I = np.asarray(inertia, dtype=float)
+    off = I - np.einsum("nij,ij->nij", I, np.eye(3))
+    return bool(np.all(off == 0.0))
 
 
 def workspace(n: int) -> Work:

@@ -59,6 +59,31 @@ def test_world_mass_matrix_is_the_kernels_and_the_references(model, root, rng):
                     assert M[i, j] == 0.0
 
 
+def test_world_mass_matrix_of_links_off_their_principal_axes(tree, rng):
+    """The model's links have diagonal inertias (principal axes: KTree.principal, the short
+    form of R I); a tree whose inertias are not diagonal takes the full product, and both
+    give the kernel's M; on the model the two forms are the same matrix bit for bit."""
+    import dataclasses
+    kt = K.pack(tree)
+    assert kt.principal
+    q, _qd = random_state(rng)
+    ws = K.workspace(tree.n)
+    M_short, _ = _world_M(kt, ws, q)
+    M_full, _ = _world_M(kt._replace(principal=False), ws, q)
+    assert np.array_equal(M_short, M_full)
+    # the same links turned off their principal axes
+    c, s_ = np.cos(0.7), np.sin(0.7)
+    Rx = np.array([[1, 0, 0], [0, c, -s_], [0, s_, c]])
+    tilted = dataclasses.replace(tree, inertia=np.einsum("ij,njk,lk->nil", Rx, tree.inertia, Rx))
+    kt2 = K.pack(tilted)
+    assert not kt2.principal
+    ws2 = K.workspace(tree.n)
+    M2, _ = _world_M(kt2, ws2, q)
+    M2_body = K.mass_matrix_k(kt2, q, ws2)
+    assert np.abs(M2 - M2_body).max() <= 1e-13 * np.abs(M2_body).max()
+    assert np.abs(M2 - M_short).max() > 1e-6          # the tilt changed M: the full form ran
+
+
 def test_support_row_ar_is_the_vertical_ground_force_per_acceleration(tree, rng):
     """At rest (q_dot = 0, no gravity) the ground's vertical force is the rate of the robot's
     vertical momentum, sum of m_i J_ci,z q_ddot: ar must be sum of m_i J_ci,z, here by a
