@@ -47,6 +47,17 @@ class Event:
     detail: str = ""
 
 
+def ground_point_k(tree, kt, q, ws, cw, name: str) -> np.ndarray:
+    """A named point (3,) [m] of ``tree`` in its ground frame (the world less W_p_root), from
+    the compiled world frames of ``q`` (:func:`biped_sim.contact.frames_at`, in the
+    workspaces ``ws``, ``cw``; ``kt`` the packed tree): what :meth:`Plant.point` adds
+    W_p_root to, and what a replay of the plant's states must compute to publish the same
+    numbers (:class:`vla_biped.nodes.loop_bag.TracedPlant`)."""
+    C.frames_at(kt, q, ws, cw)
+    b, off = tree.point(name)
+    return cw.Wp[b] + cw.WR[b] @ np.asarray(off, dtype=float)
+
+
 class StepRecords(NamedTuple):
     """The records the compiled hybrid step ``contact.advance(kt, geo, hs, tau, dt, sc)``
     advances and writes (:class:`~biped_sim.contact.HybridState`,
@@ -372,9 +383,7 @@ class Plant:
 
     def _ground_point(self, name: str) -> np.ndarray:
         """A named point (3,) [m] in the tree's ground frame (the world less W_p_root)."""
-        b, off = self.tree.point(name)
-        WR, Wp = self._frames_k()
-        return Wp[b] + WR[b] @ np.asarray(off, dtype=float)
+        return ground_point_k(self.tree, self.kt, self.q, self._sc.ws, self._sc.cw, name)
 
     def anatomical(self) -> tuple[tuple, np.ndarray, np.ndarray]:
         """(joint names, angles [rad], rates [rad/s]) of the 16 anatomical joints, pelvis-outward."""

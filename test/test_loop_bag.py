@@ -85,6 +85,23 @@ def test_the_loop_bag_of_a_fall(model, tmp_path):
     assert last.name == 'run_end' and last.message == 'fall'
 
 
+def test_the_traced_plant_publishes_the_plant_s_points_to_the_bit(model):
+    """The loop's bag replays the plant's states; the points it publishes (the footsteps'
+    ankles) must be the node graph's numbers, so TracedPlant computes them with the plant's
+    own arithmetic (the compiled frames), not the readable kinematics."""
+    from biped_sim.kinematics import point_position
+    from vla_biped.nodes.loop_bag import TracedPlant
+    params = control_params(model.config, case=4)
+    res = ClosedLoop(model, params, duration_ns=1_700_000_000, trace=True, book_every=37).run()
+    tp = TracedPlant.of(res).at(len(res.log))            # the last state: the plant's own
+    for name in ('left_ankle', 'right_ankle', 'head_top'):
+        got, want = tp.point(name), res.plant.point(name)
+        assert np.array_equal(got, want)
+        # and both are the readable kinematics' point to rounding
+        ref = point_position(res.plant.tree, q=res.plant.q, point=name, W_p_root=res.plant.W_p_root)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-14)
+
+
 def test_the_trace_does_not_change_the_run(model):
     params = control_params(model.config, case=4)
     plain = ClosedLoop(model, params, duration_ns=1_700_000_000).run()

@@ -45,7 +45,8 @@ from biped_control.params import ControlParams, control_params
 from biped_control.walk import WalkSpec, run_walk
 from biped_sim import kernel as K
 from biped_sim.energy import link_energies_packed
-from biped_sim.kinematics import point_position
+from biped_sim import contact as C
+from biped_sim.plant import ground_point_k
 from biped_sim.model import Model
 from biped_sim.log import L_MODE, L_PIVTOE, L_Q, L_ROOT, L_SIDE, mode_name
 from biped_sim.tree import Root
@@ -142,7 +143,7 @@ class TracedPlant:
             if root is None:
                 root = Root('right' if key[0] else 'left', 'toe' if key[1] else 'heel')
             tree = self.model.tree(root)
-            hit = self._roots[key] = (root, tree, K.pack(tree))
+            hit = self._roots[key] = (root, tree, K.pack(tree), K.workspace(tree.n), C.cworkspace(tree.n))
         return hit
 
     def at(self, k: int) -> 'TracedPlant':
@@ -154,14 +155,14 @@ class TracedPlant:
         self.t_ns = t = k * self.dt_ns
         if self.periods is None or k < self.periods:
             row = self._log[k]
-            self.root, self.tree, self.kt = self._root_of((row[L_SIDE], row[L_PIVTOE]))
+            self.root, self.tree, self.kt, self._ws, self._cw = self._root_of((row[L_SIDE], row[L_PIVTOE]))
             self.q = row[L_Q:L_Q + 18]
             self.W_p_root = row[L_ROOT:L_ROOT + 3]
             self.qd = self._tr.rows[k, TR_QD:TR_QD + 18]
             self._code = int(row[L_MODE])
         else:
             pl = self._plant
-            self.root, self.tree, self.kt = self._root_of(
+            self.root, self.tree, self.kt, self._ws, self._cw = self._root_of(
                 (float(pl.root.side == 'right'), float(pl.root.pivot == 'toe')), pl.root)
             self.q, self.qd, self.W_p_root = pl.q, pl.qd, pl.W_p_root
             self._code = None
@@ -185,7 +186,10 @@ class TracedPlant:
         return _Mode(mode_name(self.mode_code()))
 
     def point(self, name: str) -> np.ndarray:
-        return point_position(self.tree, q=self.q, point=name, W_p_root=self.W_p_root)
+        # Plant.point's own arithmetic (the compiled frames), so that the numbers are the
+        # node graph's to the bit
+        return self.W_p_root + ground_point_k(self.tree, self.kt, np.ascontiguousarray(self.q), self._ws, self._cw,
+                                              name)
 
     def link_energies(self):
         return link_energies_packed(self.kt, q=self.q, qd=self.qd, W_p_root=self.W_p_root)
