@@ -13,7 +13,8 @@ import numba as nb
 import numpy as np
 
 from biped_sim.contact import point_row, point_world, world_frames
-from biped_sim.kernel import _JIT, _joint_transforms, world_axis
+from biped_sim.contact.frames import point_jac_column
+from biped_sim.kernel import _JIT, _joint_transforms
 from biped_sim.tree import HEAD_CHAIN, KinematicTree
 
 from .params import ControlParams
@@ -187,7 +188,7 @@ def support_shift_k(kt, q, b_new, off_new, b_old, off_old, ws, WR, Wp, out):
 def head_chain_torque(kt, WR, Wp, b, off, force, tau):
     """tau[j] += J_h[:, j] . force [N m] for the joints j of the head chain (HEAD_CHAIN), J_h the
     world position Jacobian of the point ``off`` of body b (Eq. 17's J_h^T f): its three rows
-    in one walk down the point's chain, each entry the sum point_jac_row's rows give, added
+    in one walk down the point's chain (the columns point_jac_row's rows are made of), added
     in the same order (x, y, z)."""
     P0 = point_row(WR, Wp, b, off, 0)
     P1 = point_row(WR, Wp, b, off, 1)
@@ -200,14 +201,7 @@ def head_chain_torque(kt, WR, Wp, b, off, force, tau):
             if HEAD_CHAIN_ARR[a] == j:
                 inside = True
         if inside:
-            w0, w1, w2 = world_axis(kt, WR, j)
-            if kt.jtype[j] == 1:
-                c0, c1, c2 = w0, w1, w2
-            else:
-                d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
-                c0 = w1 * d2 - w2 * d1
-                c1 = w2 * d0 - w0 * d2
-                c2 = w0 * d1 - w1 * d0
+            c0, c1, c2 = point_jac_column(kt, WR, j, P0, P1, P2, Wp)
             t = tau[j]
             t += c0 * f0
             t += c1 * f1

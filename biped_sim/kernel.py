@@ -153,8 +153,7 @@ def _principal(inertia) -> bool:
     model's links are): :func:`biped_sim.crba.mass_matrix_world` then leaves out the
     products with the zero entries."""
     I = np.asarray(inertia, dtype=float)
-    off = I - np.einsum("nij,ij->nij", I, np.eye(3))
-    return bool(np.all(off == 0.0))
+    return bool(np.array_equal(I, I * np.eye(3)))
 
 
 def workspace(n: int) -> Work:

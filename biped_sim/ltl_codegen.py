@@ -19,6 +19,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
+
 #: free sets written out, by name: point contact (q1 free; most of a walk), a slipping
 #: point support (y1, q1 free), surface contact (both locked).  A slipping flat support
 #: (y1 free, q1 locked) is rare and uses the generic code.
@@ -28,14 +30,13 @@ TARGET = Path(__file__).with_name("ltl_unrolled.py")
 
 
 def _local_parents(parent: list[int], free: list[int]) -> list[int]:
-    loc = {c: a for a, c in enumerate(free)}
-    lp = []
-    for c in free:
-        p = parent[c]
-        while p >= 0 and p not in loc:
-            p = parent[p]
-        lp.append(loc[p] if p >= 0 else -1)
-    return lp
+    """Each free coordinate's nearest free ancestor, by position (-1: none): the loops' own
+    :func:`biped_sim.ltl._local_parents`."""
+    from .ltl import _local_parents as local_parents
+    n = len(parent)
+    lp, loc = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    local_parents(np.array(parent, dtype=np.int64), np.array(free, dtype=np.int64), lp, loc)
+    return [int(x) for x in lp[:len(free)]]
 
 
 def _chain(lp: list[int], a: int) -> list[int]:

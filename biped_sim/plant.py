@@ -535,20 +535,21 @@ class Plant:
         fields_of = self._event_fields.setdefault(self.root, {})
         append = self.events.append
         for t_ns, kind, arg in rows.tolist():
-            fields = fields_of.get((kind, arg))
-            if fields is None:
-                fields = fields_of[(kind, arg)] = self._event_text(kind, arg)
-            append(Event(t_ns, *fields))
+            append(Event(t_ns, *self._fields(fields_of, kind, arg)))
 
     def _decode_event(self, t_ns: int, kind: int, arg: int) -> Event:
         """The one decoder of a kernel event (``C.EVENT_NAMES``) into an :class:`Event`.
         What it says depends on the kind, its argument and the root only, so it is worked
         out once per such triple (a walk meets a few dozen, hundreds of times each)."""
-        fields_of = self._event_fields.setdefault(self.root, {})
+        return Event(t_ns, *self._fields(self._event_fields.setdefault(self.root, {}), kind, arg))
+
+    def _fields(self, fields_of: dict, kind: int, arg: int) -> tuple[str, str, str]:
+        """An event's (kind, side, detail), from ``fields_of`` (this root's decoded events)
+        or decoded now and kept there."""
         fields = fields_of.get((kind, arg))
         if fields is None:
             fields = fields_of[(kind, arg)] = self._event_text(kind, arg)
-        return Event(t_ns, *fields)
+        return fields
 
     def _event_text(self, kind: int, arg: int) -> tuple[str, str, str]:
         """(kind name, side, detail) of a kernel event met with the current root."""

@@ -12,7 +12,7 @@ import numba as nb
 import numpy as np
 
 from ..kernel import _JIT
-from .frames import _point_acc, _point_z, _point_zv, frames_at
+from .frames import _point_acc, _point_zv, frames_at, point_row
 from .layout import (A_CHKZV, A_EVZV, FS_ROOTZ, G_FREE, G_FREE_SLIP, G_SUP_POINT, G_SUP_SLIP, M_AP, M_CT,
                      M_FS, M_Q1, M_SS, M_Y1, N_EVCAND, R_DONE, R_FALL_HEAD, R_FALL_LINK, ST_EVALS, _free_slipping)
 from .stops import stop_event_values
@@ -43,7 +43,7 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos, slopes=True):
                 g[G_FREE + pt] = zv[0]
                 gd[G_FREE + pt] = zv[1]
             else:
-                g[G_FREE + pt] = _point_z(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[pt]) + rootz
+                g[G_FREE + pt] = point_row(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[pt], 2) + rootz
                 gd[G_FREE + pt] = np.nan
     if mode[M_Q1] == 1:
         other = 1 if geo.pivot_is_toe else 0
@@ -52,7 +52,7 @@ def _event_values(kt, geo, q, qd, mode, fs, ws, cw, g, gd, is_pos, slopes=True):
             g[G_SUP_POINT] = zv[0]
             gd[G_SUP_POINT] = zv[1]
         else:
-            g[G_SUP_POINT] = _point_z(cw.WR, cw.Wp, geo.sup_body, geo.pts_sup[other]) + rootz
+            g[G_SUP_POINT] = point_row(cw.WR, cw.Wp, geo.sup_body, geo.pts_sup[other], 2) + rootz
             gd[G_SUP_POINT] = np.nan
     if mode[M_Y1] == 1:
         g[G_SUP_SLIP] = mode[M_SS] * qd[0]
@@ -144,12 +144,11 @@ def _fall_check(kt, geo, cw, rootz):
     if the head top is below the configured height, else R_DONE.  Frames in cw.  Only the
     heights are needed: :func:`point_world`'s z row, the same sum."""
     for c in range(geo.check_body.shape[0]):
-        if _point_z(cw.WR, cw.Wp, geo.check_body[c], geo.check_off[c]) + rootz < 0.0:
+        if point_row(cw.WR, cw.Wp, geo.check_body[c], geo.check_off[c], 2) + rootz < 0.0:
             return R_FALL_LINK
-    if _point_z(cw.WR, cw.Wp, geo.head_body, geo.head_off) + rootz < geo.fall_head_z:
+    if point_row(cw.WR, cw.Wp, geo.head_body, geo.head_off, 2) + rootz < geo.fall_head_z:
         return R_FALL_HEAD
     return R_DONE
-
 
 
 @nb.njit(**_JIT)
@@ -157,7 +156,7 @@ def _resting_and_pressing(kt, geo, q, qd, ws, cw, body, off, rootz):
     """True if a sole point not in contact lies on the floor (z, z_dot ~ 0) while the
     current accelerations (cw.qdd) would push it into the floor: the mode without
     that contact is inconsistent and the contact must be active."""
-    if _point_z(cw.WR, cw.Wp, body, off) + rootz > 1e-9:
+    if point_row(cw.WR, cw.Wp, body, off, 2) + rootz > 1e-9:
         return False            # clear of the floor (the cheap test first: the same height)
     zv = cw.adv[A_CHKZV, :3]
     _point_zv(kt, cw, body, off, qd, rootz, zv)

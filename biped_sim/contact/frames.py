@@ -88,10 +88,14 @@ def point_row(WR, Wp, b, off, r):
 
 
 @nb.njit(inline="always", **_JIT)
-def _point_z(WR, Wp, b, off):
-    """The world height [m] of a point of body b (tree ground frame), for the tests that
-    need only heights."""
-    return point_row(WR, Wp, b, off, 2)
+def point_jac_column(kt, WR, j, P0, P1, P2, Wp):
+    """Column j of the world position Jacobian of the world point P (3 components): the
+    joint's world axis for a slide, the axis crossed with P - p_j for a revolute joint."""
+    w0, w1, w2 = world_axis(kt, WR, j)
+    if kt.jtype[j] == 1:
+        return w0, w1, w2
+    d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
+    return w1 * d2 - w2 * d1, w2 * d0 - w0 * d2, w0 * d1 - w1 * d0
 
 
 @nb.njit(**_JIT)
@@ -100,24 +104,13 @@ def point_jac_row(kt, WR, Wp, b, off, comp, row):
     n = kt.mass.shape[0]
     for j in range(n):
         row[j] = 0.0
-    P0 = Wp[b, 0] + WR[b, 0, 0] * off[0] + WR[b, 0, 1] * off[1] + WR[b, 0, 2] * off[2]
-    P1 = Wp[b, 1] + WR[b, 1, 0] * off[0] + WR[b, 1, 1] * off[1] + WR[b, 1, 2] * off[2]
-    P2 = Wp[b, 2] + WR[b, 2, 0] * off[0] + WR[b, 2, 1] * off[1] + WR[b, 2, 2] * off[2]
+    P0 = point_row(WR, Wp, b, off, 0)
+    P1 = point_row(WR, Wp, b, off, 1)
+    P2 = point_row(WR, Wp, b, off, 2)
     j = b
     while j >= 0:
-        p = kt.parent[j]
-        w0, w1, w2 = world_axis(kt, WR, j)
-        if kt.jtype[j] == 1:
-            v = (w0, w1, w2)
-            row[j] = v[comp]
-        else:
-            d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
-            c0 = w1 * d2 - w2 * d1
-            c1 = w2 * d0 - w0 * d2
-            c2 = w0 * d1 - w1 * d0
-            v = (c0, c1, c2)
-            row[j] = v[comp]
-        j = p
+        row[j] = point_jac_column(kt, WR, j, P0, P1, P2, Wp)[comp]
+        j = kt.parent[j]
 
 
 @nb.njit(**_JIT)

@@ -9,7 +9,7 @@ import numba as nb
 import numpy as np
 
 from ..kernel import _JIT
-from .frames import _point_acc, _point_z, _point_zv, frames_at, point_world
+from .frames import _point_acc, _point_zv, frames_at, point_row, point_world
 from .layout import (A_FCZV, F_FSLIPC, F_LN, F_LT, FS_ANCHOR, FS_ROOTZ, M_AP, M_CH, M_CT, M_FS, M_FT, M_HOLD,
                      M_JUSTLEFT, M_SLIPBLOCK, MAX_VISITED, SLIP, SLIP_C_MIN, STICK, TOL_F, _free_contact)
 from .solve import stage
@@ -30,7 +30,7 @@ def _free_consistent(kt, geo, q, qd, mode, fs, ws, cw, F):
                 return False
             nsum += F[F_LN + pt]
         elif mode[M_JUSTLEFT] == 0:
-            if _point_z(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[pt]) + rootz > 1e-9:
+            if point_row(cw.WR, cw.Wp, geo.foot_body, geo.pts_free[pt], 2) + rootz > 1e-9:
                 continue            # clear of the floor: nothing to check (cheap test first)
             _point_zv(kt, cw, geo.foot_body, geo.pts_free[pt], qd, rootz, zv)
             if zv[0] <= 1e-9 and zv[1] <= 1e-9:
