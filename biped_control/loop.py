@@ -22,6 +22,7 @@ import numpy as np
 from numba.experimental import structref
 
 from biped_sim import contact as C
+from biped_sim.borrow import borrow
 from biped_sim.contact import world_frames
 from biped_sim.frames import matrix_from_quat, point_world, quat_from_matrix
 from biped_sim.kernel import _JIT, Record, _RecordType, _joint_transforms, _record
@@ -118,7 +119,16 @@ def run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
     Returns (code, k, used): k complete steps done; if code != R_DONE, step k was
     stopped by the plant after ``used`` seconds and must be finished by the caller with
     the torque left in ``out.tau``.
+
+    The steps run on borrowed views of the arguments (:mod:`biped_sim.borrow`: the same
+    arrays, no reference counting), which live only inside this call.
     """
+    return _run_chunk(borrow(kt), borrow(geo), borrow(hs), borrow(sc), borrow(ci), borrow(vi), borrow(fr),
+                      borrow(out), t0_ns, dt_ns, n_steps)
+
+
+@nb.njit(**_JIT)
+def _run_chunk(kt, geo, hs, sc, ci, vi, fr, out, t0_ns, dt_ns, n_steps):
     q, qd, mode = hs.q, hs.qd, hs.mode
     ws, ev, evn = sc.ws, sc.ev, sc.evn
     ctl, p, iv, W_p_root, ref_off = ci.ctl, ci.p, ci.iv, ci.W_p_root, ci.ref_off

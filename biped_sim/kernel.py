@@ -85,6 +85,9 @@ class Record(structref.StructRefProxy):
         return f"{type(self).__name__}({', '.join(self._tuple._fields)})"
 
 
+_RECORD_CLASSES: dict = {}     # numba type class -> Record subclass
+
+
 def _record(cls, typ, fields: str, **kw):
     """Register ``cls`` (a :class:`Record` subclass) and its numba type ``typ`` (a
     ``structref.register``-ed :class:`_RecordType` subclass) for the namedtuple fields
@@ -93,6 +96,12 @@ def _record(cls, typ, fields: str, **kw):
     cls._tuple = namedtuple(cls.__name__, fields, **kw)
     cls._fields = cls._tuple._fields
     structref.define_proxy(cls, typ, list(cls._fields))
+    _RECORD_CLASSES[typ] = cls
+
+
+def record_class(typ) -> type:
+    """The :class:`Record` subclass of the numba record type ``typ`` (an instance)."""
+    return _RECORD_CLASSES[type(typ)]
 
 
 class KTree(Record):
