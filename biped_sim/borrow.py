@@ -4,11 +4,12 @@ reference counts.
 numba counts references to every array and record (structref) it holds: an array handed
 to a compiled function, or read from a record into a local that lives across a loop, is
 counted up on entry and down at the end, each an atomic add on the owner's counter.  The
-closed loop's period makes about 300 such counts on arrays (a compiled call passes the
-tree, the workspaces and the state to a dozen functions, and each takes 4-20 of them), about
-7% of a period on these cores.  ``borrow(x)`` returns ``x`` with every array in it
-replaced by a view of the same memory whose owner pointer (numba's meminfo) is null, which
-numba's counting skips: ``NRT_incref``/``NRT_decref`` return at once on a null pointer.
+closed loop's period made 302 such counts on arrays (a compiled call passes the tree, the
+workspaces and the state to a dozen functions, and each takes 4-20 of them) and 96 on the
+records; leaving the arrays' out made the walk 4.1% faster (README, "Borrowed views").
+``borrow(x)`` returns ``x`` with every array in it replaced by a view of the same memory
+whose owner pointer (numba's meminfo) is null, which numba's counting skips:
+``NRT_incref``/``NRT_decref`` return at once on a null pointer.
 
 Records (``biped_sim.kernel.Record``) and namedtuples are rebuilt field by field with
 borrowed arrays (a record is a new one, holding the same arrays); numbers are passed as
