@@ -194,6 +194,7 @@ def head_chain_torque(kt, WR, Wp, b, off, force, tau):
     P1 = point_row(WR, Wp, b, off, 1)
     P2 = point_row(WR, Wp, b, off, 2)
     f0, f1, f2 = force[0], force[1], force[2]
+    axis, parent, jtype = kt.axis, kt.parent, kt.jtype
     j = b
     while j >= 0:
         inside = False
@@ -201,13 +202,13 @@ def head_chain_torque(kt, WR, Wp, b, off, force, tau):
             if HEAD_CHAIN_ARR[a] == j:
                 inside = True
         if inside:
-            c0, c1, c2 = point_jac_column(kt, WR, j, P0, P1, P2, Wp)
+            c0, c1, c2 = point_jac_column(axis, parent, jtype, WR, j, P0, P1, P2, Wp)
             t = tau[j]
             t += c0 * f0
             t += c1 * f1
             t += c2 * f2
             tau[j] = t
-        j = kt.parent[j]
+        j = parent[j]
 
 
 @nb.njit(**_JIT)

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from .kernel import _JIT, world_axis
+from .kernel import _JIT, world_axis_of
 
 
 @nb.njit(**_JIT)
@@ -56,15 +56,18 @@ def _mass_matrix_world(kt, WR, Wp, ws, principal):
     inertias out of R I (the same numbers: the terms left out are exact zeros; 0.95 -> 0.83
     us), which a test inside the loop over the bodies would cost back."""
     n = kt.mass.shape[0]
-    Ic, hc, mc, M, S, Iw, rc = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw, ws.Iw, ws.rc
+    # every array in a local: read through a record inside the loops, its data pointer would
+    # be loaded again after every store (numba tells LLVM nothing of aliasing)
+    Ic, hc, mc, M, S, Iw, rc, ar = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw, ws.Iw, ws.rc, ws.ar
+    mass, inertia, com, jtype, parent, axis = kt.mass, kt.inertia, kt.com, kt.jtype, kt.parent, kt.axis
     for r in range(n):
         for c in range(n):
             M[r, c] = 0.0
     for i in range(n):
-        m = kt.mass[i]
+        m = mass[i]
         Ri = WR[i]
-        I = kt.inertia[i]
-        s0, s1, s2 = kt.com[i, 0], kt.com[i, 1], kt.com[i, 2]
+        I = inertia[i]
+        s0, s1, s2 = com[i, 0], com[i, 1], com[i, 2]
         r0 = Ri[0, 0] * s0 + Ri[0, 1] * s1 + Ri[0, 2] * s2
         r1 = Ri[1, 0] * s0 + Ri[1, 1] * s1 + Ri[1, 2] * s2
         r2 = Ri[2, 0] * s0 + Ri[2, 1] * s1 + Ri[2, 2] * s2
@@ -111,8 +114,8 @@ def _mass_matrix_world(kt, WR, Wp, ws, principal):
         mc[i] = m
         hc[i, 0], hc[i, 1], hc[i, 2] = m * c0, m * c1, m * c2
         # the joint's motion subspace about O
-        w0, w1, w2 = world_axis(kt, WR, i)
-        if kt.jtype[i] == 1:
+        w0, w1, w2 = world_axis_of(axis, parent, WR, i)
+        if jtype[i] == 1:
             S[i, 0], S[i, 1], S[i, 2] = 0.0, 0.0, 0.0
             S[i, 3], S[i, 4], S[i, 5] = w0, w1, w2
         else:
@@ -123,7 +126,7 @@ def _mass_matrix_world(kt, WR, Wp, ws, principal):
             S[i, 5] = x0 * w1 - x1 * w0
     # composites: children after parents (parent[i] < i), all about O: plain sums
     for i in range(n - 1, 0, -1):
-        p = kt.parent[i]
+        p = parent[i]
         if p < 0:
             continue
         mc[p] += mc[i]
@@ -145,11 +148,11 @@ def _mass_matrix_world(kt, WR, Wp, ws, principal):
         H1 = I[1, 0] * w0 + I[1, 1] * w1 + I[1, 2] * w2 + (h2 * v0 - h0 * v2)
         H2 = I[2, 0] * w0 + I[2, 1] * w1 + I[2, 2] * w2 + (h0 * v1 - h1 * v0)
         M[j, j] = w0 * H0 + w1 * H1 + w2 * H2 + v0 * L0 + v1 * L1 + v2 * L2
-        k = kt.parent[j]
+        k = parent[j]
         while k >= 0:
             val = (S[k, 0] * H0 + S[k, 1] * H1 + S[k, 2] * H2
                    + S[k, 3] * L0 + S[k, 4] * L1 + S[k, 5] * L2)
             M[j, k] = val
             M[k, j] = val
-            k = kt.parent[k]
-        ws.ar[j] = L2
+            k = parent[k]
+        ar[j] = L2

@@ -199,16 +199,19 @@ def _rot(ax, q, R):
 def _joint_transforms(kt, q, R, ph):
     """parent_R_i and the joint origin in the parent frame (slide included) for every body."""
     n = q.shape[0]
+    # the record's arrays in locals: read through the record inside the loop, their data
+    # pointers would be loaded again after every store (numba tells LLVM nothing of aliasing)
+    jtype, p_hat, axis = kt.jtype, kt.p_hat, kt.axis
     for i in range(n):
-        if kt.jtype[i] == 1:
+        if jtype[i] == 1:
             for r in range(3):
                 for c in range(3):
                     R[i, r, c] = 1.0 if r == c else 0.0
-                ph[i, r] = kt.p_hat[i, r] + kt.axis[i, r] * q[i]
+                ph[i, r] = p_hat[i, r] + axis[i, r] * q[i]
         else:
-            _rot(kt.axis[i], q[i], R[i])
+            _rot(axis[i], q[i], R[i])
             for r in range(3):
-                ph[i, r] = kt.p_hat[i, r]
+                ph[i, r] = p_hat[i, r]
 
 
 # ----------------------------------------------------------------------------- h + g (Eqs. 1-14)
@@ -217,8 +220,14 @@ def _joint_transforms(kt, q, R, ph):
 def world_axis(kt, WR, i):
     """Joint i's axis in world axes: its parent's world rotation times the axis (the axis
     itself at the root, whose parent is the ground)."""
-    e0, e1, e2 = kt.axis[i, 0], kt.axis[i, 1], kt.axis[i, 2]
-    p = kt.parent[i]
+    return world_axis_of(kt.axis, kt.parent, WR, i)
+
+
+@nb.njit(inline="always", **_JIT)
+def world_axis_of(axis, parent, WR, i):
+    """:func:`world_axis` from the tree's arrays ``axis`` (n, 3) and ``parent`` (n,)."""
+    e0, e1, e2 = axis[i, 0], axis[i, 1], axis[i, 2]
+    p = parent[i]
     if p < 0:
         return e0, e1, e2
     Rp = WR[p]

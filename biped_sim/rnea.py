@@ -45,15 +45,17 @@ def bias_world(kt, q, qd, WR, Wp, ws):
     S, Iw, rc = ws.Sw, ws.Iw, ws.rc
     w, wd, a, f, nn, b = ws.w, ws.wd, ws.a, ws.f, ws.nn, ws.b
     g = kt.gravity
+    # the tree's arrays in locals (see crba: no reloads through the record after each store)
+    parent, jtype, mass = kt.parent, kt.jtype, kt.mass
     for i in range(n):
-        p = kt.parent[i]
+        p = parent[i]
         wp0, wp1, wp2, dp0, dp1, dp2, ap0, ap1, ap2 = parent_motion(w, wd, a, p, g)
         if p < 0:
             t0, t1, t2 = ap0, ap1, ap2       # the ground does not turn: nothing is carried
         else:
             t0, t1, t2 = carried_acc(ap0, ap1, ap2, dp0, dp1, dp2, wp0, wp1, wp2,
                                      Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2])
-        slide = kt.jtype[i] == 1         # the axis: the linear part of S for a slide, else the angular
+        slide = jtype[i] == 1         # the axis: the linear part of S for a slide, else the angular
         o = 3 if slide else 0
         (w[i, 0], w[i, 1], w[i, 2], wd[i, 0], wd[i, 1], wd[i, 2], a[i, 0], a[i, 1], a[i, 2]) = joint_motion(
             slide, S[i, o], S[i, o + 1], S[i, o + 2], qd[i], wp0, wp1, wp2, dp0, dp1, dp2, t0, t1, t2)
@@ -63,12 +65,12 @@ def bias_world(kt, q, qd, WR, Wp, ws):
             nn[i, r] = 0.0
     for i in range(n - 1, -1, -1):
         # the kernel's link equations, here with world-axes inertia and centre of mass
-        f0, f1, f2, n0, n1, n2 = link_wrench(kt.mass[i], Iw[i], rc[i], w[i], wd[i], a[i], f[i], nn[i])
-        if kt.jtype[i] == 1:
+        f0, f1, f2, n0, n1, n2 = link_wrench(mass[i], Iw[i], rc[i], w[i], wd[i], a[i], f[i], nn[i])
+        if jtype[i] == 1:
             b[i] = S[i, 3] * f0 + S[i, 4] * f1 + S[i, 5] * f2          # Eq. 14
         else:
             b[i] = S[i, 0] * n0 + S[i, 1] * n1 + S[i, 2] * n2          # Eq. 13
-        p = kt.parent[i]
+        p = parent[i]
         if p >= 0:
             x0, x1, x2 = Wp[i, 0] - Wp[p, 0], Wp[i, 1] - Wp[p, 1], Wp[i, 2] - Wp[p, 2]
             f[p, 0] += f0

@@ -106,20 +106,23 @@ def advance(kt, geo, hs, tau, dt, sc):
             if _visit(cw, mode):
                 mode[M_HOLD] = 1
                 _record(ev, evn, EV_INCONSISTENT, INC_CYCLE, t)
+        # the record's arrays in locals: no reload of their pointers after each store
+        forces, qdd = cw.forces, cw.qdd
         for i in range(F_LEN):
-            forces_out[i] = cw.forces[i]
+            forces_out[i] = forces[i]
         for i in range(n):
             q0[i] = q[i]
             v0[i] = qd[i]
             k1q[i] = qd[i]
-            k1v[i] = cw.qdd[i]
+            k1v[i] = qdd[i]
         _stage_powers(kt, qd, tau, cw.forces, p1)
         # the event functions at the start state: the end of the last step's when nothing
         # changed since (same q, q_dot and mode, compared exactly), else computed
         if _cache_hit(cw, q0, v0, mode):
+            gcache, dcache = cw.gcache, cw.dcache
             for c in range(N_EVCAND):
-                g0[c] = cw.gcache[c]
-                d0[c] = cw.dcache[c]
+                g0[c] = gcache[c]
+                d0[c] = dcache[c]
         else:
             _event_values(kt, geo, q0, v0, mode, fs, ws, cw, g0, d0, ispos, False)
         for c in range(N_EVCAND):

@@ -182,13 +182,15 @@ def _cache_hit(cw, q, qd, mode):
 @nb.njit(**_JIT)
 def _cache_store(cw, q, qd, mode, g, d):
     """Cache the event values g, d of the state (q, q_dot, mode)."""
+    # in locals: no reload of the record's pointers after each store
+    gq, gqd, gmode, gcache, dcache = cw.gq, cw.gqd, cw.gmode, cw.gcache, cw.dcache
     for i in range(q.shape[0]):
-        cw.gq[i] = q[i]
-        cw.gqd[i] = qd[i]
+        gq[i] = q[i]
+        gqd[i] = qd[i]
     for i in range(mode.shape[0]):
-        cw.gmode[i] = mode[i]
+        gmode[i] = mode[i]
     for c in range(g.shape[0]):
-        cw.gcache[c] = g[c]
-        cw.dcache[c] = d[c]
+        gcache[c] = g[c]
+        dcache[c] = d[c]
     cw.gvalid[0] = 1
 

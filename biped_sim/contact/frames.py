@@ -7,7 +7,7 @@ import math
 
 import numba as nb
 
-from ..kernel import _JIT, _joint_transforms, world_axis
+from ..kernel import _JIT, _joint_transforms, world_axis_of
 from .layout import A_AROW, A_VROW, A_ZP, A_ZROW
 
 
@@ -55,8 +55,9 @@ def world_frames(kt, ws, WR, Wp):
 def world_from_joints(kt, R, ph, WR, Wp):
     """:func:`world_frames` from the joint transforms R (n, 3, 3), ph (n, 3) given as arrays."""
     n = kt.mass.shape[0]
+    parent = kt.parent      # in a local: no reload through the record after each store
     for i in range(n):
-        p = kt.parent[i]
+        p = parent[i]
         if p < 0:
             for r in range(3):
                 for c in range(3):
@@ -88,11 +89,14 @@ def point_row(WR, Wp, b, off, r):
 
 
 @nb.njit(inline="always", **_JIT)
-def point_jac_column(kt, WR, j, P0, P1, P2, Wp):
+def point_jac_column(axis, parent, jtype, WR, j, P0, P1, P2, Wp):
     """Column j of the world position Jacobian of the world point P (3 components): the
-    joint's world axis for a slide, the axis crossed with P - p_j for a revolute joint."""
-    w0, w1, w2 = world_axis(kt, WR, j)
-    if kt.jtype[j] == 1:
+    joint's world axis for a slide, the axis crossed with P - p_j for a revolute joint.
+    The tree's arrays come as arrays (``kt.axis, kt.parent, kt.jtype``), taken from the
+    record once before the caller's loop: read through the record inside it, their data
+    pointers would be loaded again after every store (numba tells LLVM nothing of aliasing)."""
+    w0, w1, w2 = world_axis_of(axis, parent, WR, j)
+    if jtype[j] == 1:
         return w0, w1, w2
     d0, d1, d2 = P0 - Wp[j, 0], P1 - Wp[j, 1], P2 - Wp[j, 2]
     return w1 * d2 - w2 * d1, w2 * d0 - w0 * d2, w0 * d1 - w1 * d0
@@ -107,10 +111,11 @@ def point_jac_row(kt, WR, Wp, b, off, comp, row):
     P0 = point_row(WR, Wp, b, off, 0)
     P1 = point_row(WR, Wp, b, off, 1)
     P2 = point_row(WR, Wp, b, off, 2)
+    axis, parent, jtype = kt.axis, kt.parent, kt.jtype
     j = b
     while j >= 0:
-        row[j] = point_jac_column(kt, WR, j, P0, P1, P2, Wp)[comp]
-        j = kt.parent[j]
+        row[j] = point_jac_column(axis, parent, jtype, WR, j, P0, P1, P2, Wp)[comp]
+        j = parent[j]
 
 
 @nb.njit(**_JIT)

@@ -64,6 +64,9 @@ def _assemble_rows(kt, geo, q, mode, fs, ws, cw, with_bias, stick_attempt, new_p
     ``new_stop`` add a contact point / stop that is not active yet (impacts).
     """
     n = q.shape[0]
+    # the records' arrays in locals (see stage)
+    G, J, Jd, phi, rows_kind, rows_pt, WR, Wp = cw.G, cw.J, cw.Jd, cw.phi, cw.rows_kind, cw.rows_pt, cw.WR, cw.Wp
+    mu_k, foot_body, pts_free = geo.mu_k, geo.foot_body, geo.pts_free
     m = 0
     ct = mode[M_CT] == 1 or new_pt == 0
     ch = mode[M_CH] == 1 or new_pt == 1
@@ -72,35 +75,35 @@ def _assemble_rows(kt, geo, q, mode, fs, ws, cw, with_bias, stick_attempt, new_p
     for pt in range(2):
         if not (ct if pt == 0 else ch):
             continue
-        off = geo.pts_free[pt]
-        point_world(cw.WR, cw.Wp, geo.foot_body, off, Pw)
-        point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, off, 2, cw.J[m])
-        cw.Jd[m] = point_bias_acc(kt, ws, cw.WR, geo.foot_body, off, 2) if with_bias else 0.0
-        cw.phi[m] = Pw[2] + fs[FS_ROOTZ]
-        cw.rows_kind[m] = ROW_NORMAL
-        cw.rows_pt[m] = pt
+        off = pts_free[pt]
+        point_world(WR, Wp, foot_body, off, Pw)
+        point_jac_row(kt, WR, Wp, foot_body, off, 2, J[m])
+        Jd[m] = point_bias_acc(kt, ws, WR, foot_body, off, 2) if with_bias else 0.0
+        phi[m] = Pw[2] + fs[FS_ROOTZ]
+        rows_kind[m] = ROW_NORMAL
+        rows_pt[m] = pt
         if not stick:
-            point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, off, 1, cw.G[m])
+            point_jac_row(kt, WR, Wp, foot_body, off, 1, G[m])
             s = mode[M_FS]
             for j in range(n):
-                cw.G[m, j] = cw.J[m, j] - geo.mu_k * s * cw.G[m, j]
+                G[m, j] = J[m, j] - mu_k * s * G[m, j]
         else:
             for j in range(n):
-                cw.G[m, j] = cw.J[m, j]
+                G[m, j] = J[m, j]
         m += 1
     if stick and (ct or ch):
         ap = mode[M_AP]
         if not (ct if ap == 0 else ch):
             ap = 0 if ct else 1
-        off = geo.pts_free[ap]
-        point_world(cw.WR, cw.Wp, geo.foot_body, off, Pw)
-        point_jac_row(kt, cw.WR, cw.Wp, geo.foot_body, off, 1, cw.J[m])
-        cw.Jd[m] = point_bias_acc(kt, ws, cw.WR, geo.foot_body, off, 1) if with_bias else 0.0
-        cw.phi[m] = Pw[1] - fs[FS_ANCHOR]
-        cw.rows_kind[m] = ROW_TANGENT
-        cw.rows_pt[m] = ap
+        off = pts_free[ap]
+        point_world(WR, Wp, foot_body, off, Pw)
+        point_jac_row(kt, WR, Wp, foot_body, off, 1, J[m])
+        Jd[m] = point_bias_acc(kt, ws, WR, foot_body, off, 1) if with_bias else 0.0
+        phi[m] = Pw[1] - fs[FS_ANCHOR]
+        rows_kind[m] = ROW_TANGENT
+        rows_pt[m] = ap
         for j in range(n):
-            cw.G[m, j] = cw.J[m, j]
+            G[m, j] = J[m, j]
         m += 1
     return stop_rows(geo, q, mode, new_stop, cw, m)
 
@@ -141,6 +144,12 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     Returns False if M restricted to the free coordinates, or the contact system, is singular.
     """
     n = q.shape[0]
+    # the records' arrays in locals: read through a record inside the loops, their data
+    # pointers would be loaded again after every store (numba tells LLVM nothing of aliasing)
+    X, G, J, Jd, phi, A, rhsA, sol, S, Y = cw.X, cw.G, cw.J, cw.Jd, cw.phi, cw.A, cw.rhsA, cw.sol, cw.S, cw.Y
+    rows_kind, rows_pt = cw.rows_kind, cw.rows_pt
+    M, b, ar, damping = ws.M, ws.b, ws.ar, kt.damping
+    mu_k = geo.mu_k
     cw.stats[ST_STAGES] += 1.0
     nf = free_set(mode, n, free_buf)
     free = free_buf[:nf]
@@ -155,56 +164,56 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
         m = _assemble_rows(kt, geo, q, mode, fs, ws, cw, True, False, NO_POINT, NO_STOP)
     alpha = geo.alpha
     sup_slip = mode[M_Y1] == 1
-    if not ltl(kt, ws.M, free, ws):
+    if not ltl(kt, M, free, ws):
         return False
     rhs = ws.rhs
     for i in range(n):
-        rhs[i] = tau[i] - ws.b[i] - kt.damping[i] * qd[i]
+        rhs[i] = tau[i] - b[i] - damping[i] * qd[i]
     p_spring = stop_forces(geo, q, qd, rhs, F)
-    ltl_solve(ws, free, rhs, cw.X[0])
+    ltl_solve(ws, free, rhs, X[0])
     for r in range(m):
-        ltl_solve(ws, free, cw.G[r], cw.X[1 + r])
+        ltl_solve(ws, free, G[r], X[1 + r])
     if sup_slip:
         for j in range(n):
-            cw.G[m, j] = 0.0
-        cw.G[m, 0] = -geo.mu_k * mode[M_SS]
-        ltl_solve(ws, free, cw.G[m], cw.X[1 + m])
+            G[m, j] = 0.0
+        G[m, 0] = -mu_k * mode[M_SS]
+        ltl_solve(ws, free, G[m], X[1 + m])
     msz = m + (1 if sup_slip else 0)
     for r in range(m):
         vel = 0.0
         jx = 0.0
         for j in range(n):
-            vel += cw.J[r, j] * qd[j]
-            jx += cw.J[r, j] * cw.X[0, j]
-        beta = -cw.Jd[r] - 2.0 * alpha * vel - alpha * alpha * cw.phi[r]
-        cw.rhsA[r] = beta - jx
+            vel += J[r, j] * qd[j]
+            jx += J[r, j] * X[0, j]
+        beta = -Jd[r] - 2.0 * alpha * vel - alpha * alpha * phi[r]
+        rhsA[r] = beta - jx
         for c in range(msz):
             acc = 0.0
             for j in range(n):
-                acc += cw.J[r, j] * cw.X[1 + c, j]
-            cw.A[r, c] = acc
+                acc += J[r, j] * X[1 + c, j]
+            A[r, c] = acc
     f0z = ws.f[0, 2]
     if sup_slip:
         # N_sup = ar . q_ddot + f0z - sum of the free foot's normal forces
         r = m
         ax = 0.0
         for j in range(n):
-            ax += ws.ar[j] * cw.X[0, j]
-        cw.rhsA[r] = f0z + ax
+            ax += ar[j] * X[0, j]
+        rhsA[r] = f0z + ax
         for c in range(msz):
             acc = 0.0
             for j in range(n):
-                acc += ws.ar[j] * cw.X[1 + c, j]
-            cw.A[r, c] = -acc
+                acc += ar[j] * X[1 + c, j]
+            A[r, c] = -acc
         for c in range(m):
-            if cw.rows_kind[c] == ROW_NORMAL:
-                cw.A[r, c] += 1.0
-        cw.A[r, m] += 1.0
+            if rows_kind[c] == ROW_NORMAL:
+                A[r, c] += 1.0
+        A[r, m] += 1.0
         # N_sup (1 - ar.M^-1 G_slip) = ...: the kinetic friction of the slip acts back on the
         # normal force through the dynamics; this coefficient (its Schur complement with
         # the other rows) must stay well above 0, else the slipping mode is ill-posed
         # (the support's Painleve case: N grows without bound, or has no solution)
-        F[F_SLIPC] = _schur_last(cw.A, msz, cw.S)
+        F[F_SLIPC] = _schur_last(A, msz, S)
     else:
         F[F_SLIPC] = 1.0
     F[F_FSLIPC] = 1.0
@@ -213,49 +222,49 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
         # itself through the friction; J_z M^-1 G^T relative to the frictionless J_z M^-1 J_z^T
         # must stay well above 0 (else the free foot's Painleve case)
         for r in range(m):
-            if cw.rows_kind[r] == ROW_NORMAL:
-                ltl_solve(ws, free, cw.J[r], cw.Y)
+            if rows_kind[r] == ROW_NORMAL:
+                ltl_solve(ws, free, J[r], Y)
                 a0 = 0.0
                 for j in range(n):
-                    a0 += cw.J[r, j] * cw.Y[j]
-                if a0 > 0.0 and cw.A[r, r] / a0 < F[F_FSLIPC]:
-                    F[F_FSLIPC] = cw.A[r, r] / a0
+                    a0 += J[r, j] * Y[j]
+                if a0 > 0.0 and A[r, r] / a0 < F[F_FSLIPC]:
+                    F[F_FSLIPC] = A[r, r] / a0
     if msz > 0:
-        if not _gauss(cw.A, cw.rhsA, msz, cw.sol):
+        if not _gauss(A, rhsA, msz, sol):
             return False
     qdd = cw.qdd
     for j in range(n):
-        acc = cw.X[0, j]
+        acc = X[0, j]
         for c in range(msz):
-            acc += cw.X[1 + c, j] * cw.sol[c]
+            acc += X[1 + c, j] * sol[c]
         qdd[j] = acc
     Nfree = 0.0
     for r in range(m):
-        kind = cw.rows_kind[r]
-        lam = cw.sol[r]
+        kind = rows_kind[r]
+        lam = sol[r]
         if kind == ROW_NORMAL:
-            pt = cw.rows_pt[r]
+            pt = rows_pt[r]
             F[F_LN + pt] = lam
             Nfree += lam
             if mode[M_FT] == SLIP:
-                F[F_LT + pt] = -geo.mu_k * mode[M_FS] * lam
+                F[F_LT + pt] = -mu_k * mode[M_FS] * lam
         elif kind == ROW_TANGENT:
-            F[F_LT + cw.rows_pt[r]] += lam
+            F[F_LT + rows_pt[r]] += lam
         else:
             F[F_STOP + kind - ROW_STOP] = lam
     ar_q = 0.0
     for j in range(n):
-        ar_q += ws.ar[j] * qdd[j]
+        ar_q += ar[j] * qdd[j]
     Nsup = ar_q + f0z - Nfree
     F[F_NSUP] = Nsup
     for c0 in range(2):
-        react = ws.b[c0] + kt.damping[c0] * qd[c0] - tau[c0]
+        react = b[c0] + damping[c0] * qd[c0] - tau[c0]
         for j in range(n):
-            react += ws.M[c0, j] * qdd[j]
+            react += M[c0, j] * qdd[j]
         for r in range(msz):
-            react -= cw.G[r, c0] * cw.sol[r]
+            react -= G[r, c0] * sol[r]
         if c0 == 0:
-            F[F_FSUP] = react if mode[M_Y1] == 0 else -geo.mu_k * mode[M_SS] * Nsup
+            F[F_FSUP] = react if mode[M_Y1] == 0 else -mu_k * mode[M_SS] * Nsup
         else:
             F[F_TAU1] = react if mode[M_Q1] == 0 else 0.0
     if mode[M_Q1] == 0:
@@ -278,15 +287,15 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     if sup_slip:
         pf += F[F_FSUP] * qd[0]
     for r in range(m):
-        kind = cw.rows_kind[r]
-        lam = cw.sol[r]
+        kind = rows_kind[r]
+        lam = sol[r]
         vel = 0.0
         for j in range(n):
-            vel += cw.J[r, j] * qd[j]
+            vel += J[r, j] * qd[j]
         if kind == ROW_NORMAL:
             pc += lam * vel
             if mode[M_FT] == SLIP:
-                pt = cw.rows_pt[r]
+                pt = rows_pt[r]
                 vt = _point_vel(kt, cw, geo.foot_body, geo.pts_free[pt], 1, qd)
                 pf += F[F_LT + pt] * vt
         elif kind == ROW_TANGENT:
