@@ -56,8 +56,7 @@ def _mass_matrix_world(kt, WR, Wp, ws, principal):
     inertias out of R I (the same numbers: the terms left out are exact zeros; 0.95 -> 0.83
     us), which a test inside the loop over the bodies would cost back."""
     n = kt.mass.shape[0]
-    # every array in a local: read through a record inside the loops, its data pointer would
-    # be loaded again after every store (numba tells LLVM nothing of aliasing)
+    # in locals before the loops (see kernel.Record)
     Ic, hc, mc, M, S, Iw, rc, ar = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw, ws.Iw, ws.rc, ws.ar
     mass, inertia, com, jtype, parent, axis = kt.mass, kt.inertia, kt.com, kt.jtype, kt.parent, kt.axis
     for r in range(n):

@@ -61,6 +61,13 @@ class Record(structref.StructRefProxy):
     types a tuple of arrays in C, but one holding a structref in Python, element by element
     (about 120 us a call from Python).  Subclasses name their namedtuple (``_tuple``) and a cached compiled
     constructor (``_new``).
+
+    Reading a record in a kernel: take the arrays (and numbers) a loop uses into locals
+    before the loop.  Read as ``rec.field[i]`` inside a loop that stores, the record's payload
+    and the field's data pointer are loaded again after every store (numba tells LLVM nothing
+    of aliasing, so any store might have changed the record): in the walk's contact solve
+    those reloads, not the arithmetic, held most of the samples (README, "The records' arrays
+    in locals").
     """
 
     _tuple = None       # the namedtuple class of the fields
@@ -199,8 +206,7 @@ def _rot(ax, q, R):
 def _joint_transforms(kt, q, R, ph):
     """parent_R_i and the joint origin in the parent frame (slide included) for every body."""
     n = q.shape[0]
-    # the record's arrays in locals: read through the record inside the loop, their data
-    # pointers would be loaded again after every store (numba tells LLVM nothing of aliasing)
+    # in locals before the loops (see kernel.Record)
     jtype, p_hat, axis = kt.jtype, kt.p_hat, kt.axis
     for i in range(n):
         if jtype[i] == 1:

@@ -45,7 +45,7 @@ def bias_world(kt, q, qd, WR, Wp, ws):
     S, Iw, rc = ws.Sw, ws.Iw, ws.rc
     w, wd, a, f, nn, b = ws.w, ws.wd, ws.a, ws.f, ws.nn, ws.b
     g = kt.gravity
-    # the tree's arrays in locals (see crba: no reloads through the record after each store)
+    # in locals before the loops (see kernel.Record)
     parent, jtype, mass = kt.parent, kt.jtype, kt.mass
     for i in range(n):
         p = parent[i]

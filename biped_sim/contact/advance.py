@@ -106,7 +106,7 @@ def advance(kt, geo, hs, tau, dt, sc):
             if _visit(cw, mode):
                 mode[M_HOLD] = 1
                 _record(ev, evn, EV_INCONSISTENT, INC_CYCLE, t)
-        # the record's arrays in locals: no reload of their pointers after each store
+        # in locals before the loops (see kernel.Record)
         forces, qdd = cw.forces, cw.qdd
         for i in range(F_LEN):
             forces_out[i] = forces[i]
@@ -115,7 +115,7 @@ def advance(kt, geo, hs, tau, dt, sc):
             v0[i] = qd[i]
             k1q[i] = qd[i]
             k1v[i] = qdd[i]
-        _stage_powers(kt, qd, tau, cw.forces, p1)
+        _stage_powers(kt, qd, tau, forces, p1)
         # the event functions at the start state: the end of the last step's when nothing
         # changed since (same q, q_dot and mode, compared exactly), else computed
         if _cache_hit(cw, q0, v0, mode):

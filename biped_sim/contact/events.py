@@ -182,7 +182,7 @@ def _cache_hit(cw, q, qd, mode):
 @nb.njit(**_JIT)
 def _cache_store(cw, q, qd, mode, g, d):
     """Cache the event values g, d of the state (q, q_dot, mode)."""
-    # in locals: no reload of the record's pointers after each store
+    # in locals before the loops (see kernel.Record)
     gq, gqd, gmode, gcache, dcache = cw.gq, cw.gqd, cw.gmode, cw.gcache, cw.dcache
     for i in range(q.shape[0]):
         gq[i] = q[i]

@@ -55,7 +55,7 @@ def world_frames(kt, ws, WR, Wp):
 def world_from_joints(kt, R, ph, WR, Wp):
     """:func:`world_frames` from the joint transforms R (n, 3, 3), ph (n, 3) given as arrays."""
     n = kt.mass.shape[0]
-    parent = kt.parent      # in a local: no reload through the record after each store
+    parent = kt.parent      # in a local before the loop (see kernel.Record)
     for i in range(n):
         p = parent[i]
         if p < 0:
@@ -92,9 +92,8 @@ def point_row(WR, Wp, b, off, r):
 def point_jac_column(axis, parent, jtype, WR, j, P0, P1, P2, Wp):
     """Column j of the world position Jacobian of the world point P (3 components): the
     joint's world axis for a slide, the axis crossed with P - p_j for a revolute joint.
-    The tree's arrays come as arrays (``kt.axis, kt.parent, kt.jtype``), taken from the
-    record once before the caller's loop: read through the record inside it, their data
-    pointers would be loaded again after every store (numba tells LLVM nothing of aliasing)."""
+    It takes the tree's arrays (``kt.axis, kt.parent, kt.jtype``), which its callers read
+    from the record once, before their loops (see kernel.Record)."""
     w0, w1, w2 = world_axis_of(axis, parent, WR, j)
     if jtype[j] == 1:
         return w0, w1, w2

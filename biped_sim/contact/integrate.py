@@ -67,7 +67,7 @@ def _heun(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, qo,
     p2 = cw.adv[A_PWS, :N_POWERS]
     _stage_powers(kt, vo, tau, cw.forces, p2)
     h2 = 0.5 * h
-    qdd = cw.qdd        # in a local: no reload of the record's pointer after each store
+    qdd = cw.qdd        # in a local before the loop (see kernel.Record)
     for i in range(n):
         qo[i] = q0[i] + h2 * (k1q[i] + vo[i])
         vo[i] = v0[i] + h2 * (k1v[i] + qdd[i])

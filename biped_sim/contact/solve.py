@@ -64,7 +64,7 @@ def _assemble_rows(kt, geo, q, mode, fs, ws, cw, with_bias, stick_attempt, new_p
     ``new_stop`` add a contact point / stop that is not active yet (impacts).
     """
     n = q.shape[0]
-    # the records' arrays in locals (see stage)
+    # in locals before the loops (see kernel.Record)
     G, J, Jd, phi, rows_kind, rows_pt, WR, Wp = cw.G, cw.J, cw.Jd, cw.phi, cw.rows_kind, cw.rows_pt, cw.WR, cw.Wp
     mu_k, foot_body, pts_free = geo.mu_k, geo.foot_body, geo.pts_free
     m = 0
@@ -144,8 +144,7 @@ def stage(kt, geo, q, qd, tau, mode, fs, ws, cw, free_buf):
     Returns False if M restricted to the free coordinates, or the contact system, is singular.
     """
     n = q.shape[0]
-    # the records' arrays in locals: read through a record inside the loops, their data
-    # pointers would be loaded again after every store (numba tells LLVM nothing of aliasing)
+    # in locals before the loops (see kernel.Record)
     X, G, J, Jd, phi, A, rhsA, sol, S, Y = cw.X, cw.G, cw.J, cw.Jd, cw.phi, cw.A, cw.rhsA, cw.sol, cw.S, cw.Y
     rows_kind, rows_pt = cw.rows_kind, cw.rows_pt
     M, b, ar, damping = ws.M, ws.b, ws.ar, kt.damping
