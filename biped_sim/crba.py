@@ -38,7 +38,9 @@ def mass_matrix_world(kt, WR, Wp, ws):
     """M(q) (n, n) into ws.M and the support's normal-force row into ws.ar, from the
     world frames WR (n, 3, 3), Wp (n, 3) [m] of the same q (root frame at the origin).
 
-    Entries between joints on different branches are zero; M is symmetric by construction.
+    Entries between joints on different branches are zero (written only when ws last served
+    another tree, ws.Mpar; :func:`biped_sim.kernel._mass_matrix` keeps ws.Mpar too, and nothing
+    else writes ws.M); M is symmetric by construction.
     Writes the composites about O into ws.Ic (n, 3, 3), ws.hc (n, 3), ws.mc (n), the
     joints' motion subspaces into ws.Sw (n, 6) (angular, then linear part), and for
     :func:`biped_sim.rnea.bias_world` each body's rotational inertia about its centre of
@@ -59,9 +61,21 @@ def _mass_matrix_world(kt, WR, Wp, ws, principal):
     # in locals before the loops (see kernel.Record)
     Ic, hc, mc, M, S, Iw, rc, ar = ws.Ic, ws.hc, ws.mc, ws.M, ws.Sw, ws.Iw, ws.rc, ws.ar
     mass, inertia, com, jtype, parent, axis = kt.mass, kt.inertia, kt.com, kt.jtype, kt.parent, kt.axis
-    for r in range(n):
-        for c in range(n):
-            M[r, c] = 0.0
+    # M's entries between joints on different branches are zero and never written below:
+    # they are cleared only when this workspace's M was last cleared for another tree
+    # (ws.Mpar: the parent array it was cleared for; a re-rooted tree has another), which
+    # saves clearing n x n entries at every solve
+    Mpar = ws.Mpar
+    same = True
+    for i in range(n):
+        if Mpar[i] != parent[i]:
+            same = False
+    if not same:
+        for r in range(n):
+            for c in range(n):
+                M[r, c] = 0.0
+        for i in range(n):
+            Mpar[i] = parent[i]
     for i in range(n):
         m = mass[i]
         Ri = WR[i]

@@ -131,7 +131,7 @@ class _WorkType(_RecordType):
 
 
 _record(KTree, _KTreeType, "parent jtype axis p_hat mass com inertia damping gravity principal")
-_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc Iw rc lv")
+_record(Work, _WorkType, "R ph w wd a f nn Ic hc mc T M ar b L y rhs qdd kq kv pk qs qds locked Sw lp loc Iw rc lv Mpar")
 
 
 @nb.njit(cache=True)
@@ -173,7 +173,9 @@ def _principal(inertia) -> bool:
 
 
 def workspace(n: int) -> Work:
-    """Scratch arrays for one kernel caller (not shared between threads)."""
+    """Scratch arrays for one kernel caller (not shared between threads).  ``Mpar``: the
+    parent array for which M's entries between branches were last cleared (-2: never; see
+    :func:`biped_sim.crba.mass_matrix_world`)."""
     z = np.zeros
     return Work(R=z((n, 3, 3)), ph=z((n, 3)), w=z((n, 3)), wd=z((n, 3)), a=z((n, 3)),
                 f=z((n, 3)), nn=z((n, 3)), Ic=z((n, 3, 3)), hc=z((n, 3)), mc=z(n), T=z((3, 3)),
@@ -181,7 +183,7 @@ def workspace(n: int) -> Work:
                 kq=z((4, n)), kv=z((4, n)), pk=z((4, 2)), qs=z(n), qds=z(n),
                 locked=np.zeros(n, dtype=np.bool_), Sw=z((n, 6)), lp=np.zeros(n, dtype=np.int64),
                 loc=np.zeros(n, dtype=np.int64), Iw=z((n, 3, 3)), rc=z((n, 3)),
-                lv=np.full(1, -1, dtype=np.int64))
+                lv=np.full(1, -1, dtype=np.int64), Mpar=np.full(n, -2, dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- small helpers
@@ -374,6 +376,9 @@ def _mass_matrix(kt, ws):
     for r in range(n):
         for c in range(n):
             M[r, c] = 0.0  # entries between joints on different branches stay zero
+    Mpar, parent = ws.Mpar, kt.parent
+    for i in range(n):          # what crba.mass_matrix_world relies on (see there)
+        Mpar[i] = parent[i]
     for i in range(n):
         m = kt.mass[i]
         s0, s1, s2 = kt.com[i, 0], kt.com[i, 1], kt.com[i, 2]

@@ -59,6 +59,39 @@ def test_world_mass_matrix_is_the_kernels_and_the_references(model, root, rng):
                     assert M[i, j] == 0.0
 
 
+def test_one_workspace_through_other_trees_gives_each_trees_mass_matrix(model, rng):
+    """M's entries between branches are cleared only when a workspace's M was last cleared
+    for a tree of other branches (ws.Mpar), not at every solve: one workspace taken through
+    every root in turn (as re-rooting does; the roots share one parent array in tree order)
+    and through a tree whose arms hang from another body, with the body-frame M of another
+    tree written into it in between, gives every tree's M bit for bit as a fresh workspace."""
+    import dataclasses
+    trees = [model.tree(root) for root in ALL_ROOTS]
+    assert all(np.array_equal(t.parent, trees[0].parent) for t in trees)
+    par = trees[0].parent.copy()
+    par[-1] = 4                                 # the last arm on the pelvis: other branches
+    trees.insert(2, dataclasses.replace(trees[0], parent=par))
+    n = trees[0].n
+    ws = K.workspace(n)
+    prev = None
+    stale_entries = 0          # entries the previous tree wrote that are this tree's zeros
+    for rep in range(2):
+        for k, tree in enumerate(trees):
+            kt = K.pack(tree)
+            q, _qd = random_state(rng)
+            M_shared, _ = _world_M(kt, ws, q)
+            M_fresh, _ = _world_M(kt, K.workspace(n), q)
+            assert np.array_equal(M_shared, M_fresh)
+            if prev is not None:
+                stale_entries += int(np.count_nonzero((prev != 0.0) & (M_fresh == 0.0)))
+            prev = M_shared
+            if rep == 1:
+                K.mass_matrix_k(K.pack(trees[(k + 1) % len(trees)]), q, ws)
+                prev = ws.M.copy()
+    # a workspace that kept its last tree's entries would have failed above
+    assert stale_entries > 0
+
+
 def test_world_mass_matrix_of_links_off_their_principal_axes(tree, rng):
     """The model's links have diagonal inertias (principal axes: KTree.principal, the short
     form of R I); a tree whose inertias are not diagonal takes the full product, and both
