@@ -14,7 +14,7 @@ from .events import (_cache_hit, _cache_store, _event_slope, _event_values, _fal
 from .frames import frames_at
 from .impact import _hold, _lock_support, _stick_support, impact
 from .integrate import _integrate_rest, _stage_powers
-from .layout import (A_BASE, A_D0, A_D1, A_G0, A_G1, A_G1END, A_GDP, A_GP, A_K1Q, A_K1V, A_KQ, A_KV, A_P1,
+from .layout import (A_BASE, A_D0, A_D1, A_G0, A_G1, A_G1END, A_GDP, A_GP, A_K1Q, A_K1V, A_P1,
                      A_PW, A_Q0, A_Q1, A_V0, A_V1, EV_FREE_STICK, EV_INCONSISTENT, EV_STOP_HIT, EV_SUP_FLAT,
                      EV_SUP_STICK, EV_TOUCHDOWN, F_LEN, FS_ROOTZ, G_FREE, G_FREE_SLIP, G_STOP, G_SUP_POINT,
                      G_SUP_SLIP, INC_CYCLE, INC_SLIP_BLEW_UP, INC_ZENO, LOCK_Q1, LOCK_Y1, M_AIRBORNE, M_AP, M_CH,
@@ -56,8 +56,6 @@ def advance(kt, geo, hs, tau, dt, sc):
     A = cw.adv
     q0, v0, k1q, k1v = A[A_Q0, :n], A[A_V0, :n], A[A_K1Q, :n], A[A_K1V, :n]
     p1 = A[A_P1, :N_POWERS]
-    kq = A[A_KQ:A_KQ + 4, :n]
-    kv = A[A_KV:A_KV + 4, :n]
     q1, v1 = A[A_Q1, :n], A[A_V1, :n]
     pw = A[A_PW, :N_POWERS]
     g0, d0, g1, d1 = A[A_G0, :N_EVCAND], A[A_D0, :N_EVCAND], A[A_G1, :N_EVCAND], A[A_D1, :N_EVCAND]
@@ -132,7 +130,7 @@ def advance(kt, geo, hs, tau, dt, sc):
                 base[c] = g0[c]
                 g0[c] = 0.0
         h = remaining
-        if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1, v1, pw):
+        if not _integrate_rest(kt, geo, tau, mode, fs, h, ws, cw, free_buf):
             return R_SINGULAR, t
         shortened = False
         for _half in range(MAX_HALVINGS + 1):
@@ -158,8 +156,7 @@ def advance(kt, geo, hs, tau, dt, sc):
             h *= 0.5
             shortened = True
             stats[ST_HALVINGS] += 1
-            if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, q1,
-                                   v1, pw):
+            if not _integrate_rest(kt, geo, tau, mode, fs, h, ws, cw, free_buf):
                 return R_SINGULAR, t
         finite = True       # every coordinate and rate finite
         tame = True         # and every rate below V_WILD
@@ -243,8 +240,7 @@ def advance(kt, geo, hs, tau, dt, sc):
                 for c in range(N_POWERS):
                     pw[c] = 0.0
                 break
-            if not _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, he, ws, cw, free_buf, kq, kv,
-                             q1, v1, pw):
+            if not _integrate_rest(kt, geo, tau, mode, fs, he, ws, cw, free_buf):
                 return R_SINGULAR, t
             _event_values(kt, geo, q1, v1, mode, fs, ws, cw, gp, gdp, ispos)
             ge = gp[best] - base[best]

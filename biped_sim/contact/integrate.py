@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba as nb
 
 from ..kernel import _JIT, rk4_increment, rk4_stage_state
-from .layout import A_PWS, F_PCON, F_PFRIC, F_PSTOP, N_POWERS
+from .layout import A_K1Q, A_K1V, A_KQ, A_KV, A_P1, A_PW, A_PWS, A_Q0, A_Q1, A_V0, A_V1, F_PCON, F_PFRIC, F_PSTOP, N_POWERS
 from .solve import stage
 
 
@@ -20,10 +20,13 @@ INTEGRATORS = {"rk4": INT_RK4, "semi_implicit_euler": INT_EULER, "heun": INT_HEU
 
 
 @nb.njit(**_JIT)
-def _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, qo, vo, pw):
+def _integrate_rest(kt, geo, tau, mode, fs, h, ws, cw, free_buf):
     """One step of length h [s] from (q0, v0) given its first stage (slopes k1q, k1v, powers
-    p1 at the start state); the result in (qo, vo), the energies [J] of the books
-    B_INPUT..B_STOP in pw.  False if a stage is singular.  The scheme is ``geo.integrator``:
+    p1 at the start state); the result in (q1, v1), the energies [J] of the books
+    B_INPUT..B_STOP in pw.  All of these are the step's scratch rows ``cw.adv[A_*]``
+    (:mod:`.layout`), taken here rather than passed: an array argument passes as seven
+    words and a reference-count call, and :func:`~.advance.advance` calls this three times.
+    False if a stage is singular.  The scheme is ``geo.integrator``:
 
     * RK4 (4 stages): the books are the same quadrature of the stage powers.
     * Heun (2 stages, explicit trapezoid): the trapezoid of the two stage powers.
@@ -33,22 +36,26 @@ def _integrate_rest(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, fre
       contact and stop powers of the start forces.
     """
     if geo.integrator == INT_EULER:
-        return _euler(kt, q0, v0, k1v, p1, tau, h, qo, vo, pw)
+        return _euler(kt, tau, h, cw)
     if geo.integrator == INT_HEUN:
-        return _heun(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, qo, vo, pw)
-    return _rk4(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, qo, vo, pw)
+        return _heun(kt, geo, tau, mode, fs, h, ws, cw, free_buf)
+    return _rk4(kt, geo, tau, mode, fs, h, ws, cw, free_buf)
 
 
 @nb.njit(**_JIT)
-def _euler(kt, q0, v0, k1v, p1, tau, h, qo, vo, pw):
-    n = q0.shape[0]
+def _euler(kt, tau, h, cw):
+    n = tau.shape[0]
+    A = cw.adv
+    q0, v0, k1v, p1 = A[A_Q0, :n], A[A_V0, :n], A[A_K1V, :n], A[A_P1, :N_POWERS]
+    qo, vo, pw = A[A_Q1, :n], A[A_V1, :n], A[A_PW, :N_POWERS]
+    damping = kt.damping
     pin = 0.0
     pv = 0.0
     for i in range(n):
         vo[i] = v0[i] + h * k1v[i]
         qo[i] = q0[i] + h * vo[i]
         pin += tau[i] * 0.5 * (v0[i] + vo[i])
-        pv += kt.damping[i] * v0[i] * vo[i]
+        pv += damping[i] * v0[i] * vo[i]
     pw[0] = h * pin
     pw[1] = h * pv
     for c in range(2, N_POWERS):
@@ -57,14 +64,17 @@ def _euler(kt, q0, v0, k1v, p1, tau, h, qo, vo, pw):
 
 
 @nb.njit(**_JIT)
-def _heun(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, qo, vo, pw):
-    n = q0.shape[0]
+def _heun(kt, geo, tau, mode, fs, h, ws, cw, free_buf):
+    n = tau.shape[0]
+    A = cw.adv
+    q0, v0, k1q, k1v, p1 = A[A_Q0, :n], A[A_V0, :n], A[A_K1Q, :n], A[A_K1V, :n], A[A_P1, :N_POWERS]
+    qo, vo, pw = A[A_Q1, :n], A[A_V1, :n], A[A_PW, :N_POWERS]
     for i in range(n):
         qo[i] = q0[i] + h * k1q[i]
         vo[i] = v0[i] + h * k1v[i]
     if not stage(kt, geo, qo, vo, tau, mode, fs, ws, cw, free_buf):
         return False
-    p2 = cw.adv[A_PWS, :N_POWERS]
+    p2 = A[A_PWS, :N_POWERS]
     _stage_powers(kt, vo, tau, cw.forces, p2)
     h2 = 0.5 * h
     qdd = cw.qdd        # in a local before the loop (see kernel.Record)
@@ -77,12 +87,16 @@ def _heun(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, qo,
 
 
 @nb.njit(**_JIT)
-def _rk4(kt, geo, q0, v0, k1q, k1v, p1, tau, mode, fs, h, ws, cw, free_buf, kq, kv, qo, vo, pw):
-    n = q0.shape[0]
+def _rk4(kt, geo, tau, mode, fs, h, ws, cw, free_buf):
+    n = tau.shape[0]
+    A = cw.adv
+    q0, v0, k1q, k1v, p1 = A[A_Q0, :n], A[A_V0, :n], A[A_K1Q, :n], A[A_K1V, :n], A[A_P1, :N_POWERS]
+    kq, kv = A[A_KQ:A_KQ + 4, :n], A[A_KV:A_KV + 4, :n]
+    qo, vo, pw = A[A_Q1, :n], A[A_V1, :n], A[A_PW, :N_POWERS]
     for i in range(n):
         kq[0, i] = k1q[i]
         kv[0, i] = k1v[i]
-    pws = cw.adv[A_PWS:A_PWS + 4, :N_POWERS]
+    pws = A[A_PWS:A_PWS + 4, :N_POWERS]
     for c in range(N_POWERS):
         pws[0, c] = p1[c]
     for s in range(1, 4):
