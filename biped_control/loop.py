@@ -300,6 +300,15 @@ class ClosedLoop:
         pl = self.plant
         self.head_body, self.head_off, self.ref_off = tree_points(pl.tree, self.params)
 
+    def load_exchange_kernels(self) -> None:
+        """Load (or compile) the kernels a run first meets at its first support exchange
+        (psi's sliding reference), so that a warm-up period before a timed run
+        (:func:`biped_control.walk.run_walk`) leaves none to load inside it: the first
+        exchange of a process spent 10-12 ms loading them.  It overwrites the controller's
+        scratch frames, so it is for a warm-up loop that is not run on."""
+        pl = self.plant
+        self.core.reference_now(pl.kt, pl.q, pl.W_p_root, t_ns=pl.t_ns, ref_off=self.ref_off)
+
     def _on_exchange(self, plant: Plant, t_ns: int):
         self.exchanges.append(ExchangeSample(t_ns=int(t_ns), side=plant.root.side, q=plant.q.copy(),
                                              qd=plant.qd.copy()))

@@ -70,7 +70,9 @@ def run_walk(spec: WalkSpec, *, cfg: ModelConfig | None = None, progress=None, s
     params = control_params(cfg, case=spec.case, kpz=spec.kpz, d=spec.d)
     # one period first, so that loading (or, after an install, compiling) the kernels is
     # not counted in the run's wall time and real-time factor
-    ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns, vision=spec.vision).run()
+    warm = ClosedLoop(model, params, duration_ns=cfg.sampling_time_ns, vision=spec.vision)
+    warm.run()
+    warm.load_exchange_kernels()
     loop = ClosedLoop(model, params, duration_ns=int(round(spec.duration_s * 1e9)), vision=spec.vision,
                       trace=trace, book_every=book_every)
     if on_loop is not None:
