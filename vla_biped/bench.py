@@ -161,9 +161,27 @@ def _suffix(cfg, integrator: str) -> str:
     return "" if integrator == cfg.integrator else f"_{integrator}"
 
 
+#: walks of case 4 behind walk_real_time_factor (their median; all of them, sorted, in
+#: walk_real_time_factor_runs)
+WALK_REPEATS = 3
+
+
+def _walk_figures(s: dict, res) -> dict:
+    """One walk's figures: its real-time factor, whether it fell, and what a period costs:
+    its wall time and the step's work (contact solves and event-function evaluations per
+    period, biped_sim.plant.Plant.integrator_stats)."""
+    periods = max(res.plant.t_ns // res.plant.dt_ns, 1)
+    work = res.plant.integrator_stats()
+    return {"walk_real_time_factor": round(s["real_time_factor"], 3), "walk_fell": s["fell"],
+            "walk_us_per_period": round(s["wall_time_s"] / periods * 1e6, 2),
+            "walk_contact_solves_per_period": round(work["contact_solves"] / periods, 3),
+            "walk_event_evaluations_per_period": round(work["event_evaluations"] / periods, 3)}
+
+
 @figure("walk")
 def _walk(model: Model, quick: bool) -> dict:
-    """The closed-loop walk of case 4 (controller at every sampling period, warm kernels),
+    """The closed-loop walk of case 4 (controller at every sampling period, warm kernels;
+    the median of :data:`WALK_REPEATS` walks),
     the five-case sweep with two processes, and the search's evaluations per minute (five
     cases, 10 s horizon, two processes): for the model's integrator and, measured in the
     same command beside it, RK4 (keys ending ``_rk4``)."""
@@ -182,16 +200,13 @@ def _walk(model: Model, quick: bool) -> dict:
         cfg = _with_integrator(model.config, integ)
         sfx = _suffix(model.config, integ)
         run_walk(WalkSpec(case=4, duration_s=0.05), cfg=cfg)  # compile / load the cache
-        s, res = run_walk(WalkSpec(case=4, duration_s=dur), cfg=cfg)
-        out[f"walk_real_time_factor{sfx}"] = round(s["real_time_factor"], 3)
-        out[f"walk_fell{sfx}"] = s["fell"]
-        # what a period costs: its wall time and the step's work (contact solves and
-        # event-function evaluations per period, biped_sim.plant.Plant.integrator_stats)
-        periods = max(res.plant.t_ns // res.plant.dt_ns, 1)
-        work = res.plant.integrator_stats()
-        out[f"walk_us_per_period{sfx}"] = round(s["wall_time_s"] / periods * 1e6, 2)
-        out[f"walk_contact_solves_per_period{sfx}"] = round(work["contact_solves"] / periods, 3)
-        out[f"walk_event_evaluations_per_period{sfx}"] = round(work["event_evaluations"] / periods, 3)
+        # the median of WALK_REPEATS walks: this machine's speed changes by a third for
+        # seconds to minutes at a time, and one 30 s walk lasts under two seconds
+        runs = sorted((_walk_figures(*run_walk(WalkSpec(case=4, duration_s=dur), cfg=cfg))
+                       for _ in range(WALK_REPEATS)), key=lambda f: f["walk_real_time_factor"])
+        for k, v in runs[len(runs) // 2].items():
+            out[f"{k}{sfx}"] = v
+        out[f"walk_real_time_factor_runs{sfx}"] = [f["walk_real_time_factor"] for f in runs]
         with tempfile.TemporaryDirectory() as d:
             path = Path(d) / "model.yaml"
             from biped_sim.model_text import model_yaml
