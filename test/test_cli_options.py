@@ -1,5 +1,5 @@
 """The command line end to end where the other tests do not go: ``biped run`` (short), ``biped urdf``,
-``biped bench`` (a bad ``--only``, the analysis figure), a real ``biped sweep`` and ``biped search``
+``biped bench`` (a bad ``--only``, the analysis and walk figures), a real ``biped sweep`` and ``biped search``
 with ``--jobs 2``, and a bad value for every option of walk, sweep, search, run, urdf, analyze
 that takes one: exit 2 (usage) before any work, the message naming the option or the value.
 (test_walk_cli.py has the first few bad walk/sweep/search values.)"""
@@ -126,6 +126,23 @@ def test_bench_analysis_figure_quick(capsys):
     fig = json.loads(out)
     assert fig["analysis_bag_s"] == 2.0 and fig["analysis_periods"] == 10_000
     assert fig["analysis_wall_s"] > 0 and set(fig) >= {"analysis_periods_per_s", "machine"}
+
+
+def test_bench_walk_figure_quick_is_the_median_of_its_walks(capsys):
+    """The walk figure (5 s walks with --quick): its real-time factor and period cost are
+    those of the median of the walks it lists, for the model's integrator and for RK4."""
+    from vla_biped.bench import WALK_REPEATS
+    code, out, err = _run(capsys, "bench", "--only", "walk", "--quick", "--json")
+    assert code == 0, err
+    fig = json.loads(out)
+    for sfx in ("", "_rk4"):
+        runs = fig[f"walk_real_time_factor_runs{sfx}"]
+        assert len(runs) == WALK_REPEATS and runs == sorted(runs) and runs[0] > 0
+        assert fig[f"walk_real_time_factor{sfx}"] == runs[len(runs) // 2]
+        # the median walk's period cost: 0.2 ms simulated per period over its real-time factor
+        assert fig[f"walk_us_per_period{sfx}"] == pytest.approx(200.0 / runs[len(runs) // 2], rel=0.02)
+        assert fig[f"walk_contact_solves_per_period{sfx}"] >= 1.0
+    assert fig["walk_fell"] is False and fig["sweep_wall_s"] > 0 and fig["search_evals_per_min"] > 0
 
 
 def test_sweep_two_cases_on_two_jobs(capsys, tmp_path):
