@@ -19,7 +19,7 @@ from pathlib import Path
 #: there costs no call, no copies of its arguments (an array passes as seven words) and no
 #: reference counts on the records it is given (numba's pruning pass removes the pairs it
 #: then sees in one function).  1000: the walk 3.5% faster, the same bits (interleaved walks
-#: and the five default walks, session 13); 3000 was no faster and compiled 35% longer.
+#: and the five default walks, session 13); 3000 was no faster and compiled longer.
 #: ``VLA_BIPED_INLINE_THRESHOLD`` overrides it (``default``: LLVM's own).
 INLINE_THRESHOLD = 1000
 
