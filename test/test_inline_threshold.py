@@ -14,7 +14,6 @@ import pytest
 # instructions at 5 each) and below the package's (1000).  It returns whether the caller's
 # optimised code still calls it.
 PROBE = r"""
-import sys
 import biped_sim
 import numba as nb
 import numpy as np
@@ -48,24 +47,25 @@ print("CALLS" if calls else "INLINED", biped_sim._threshold, flush=True)
 """
 
 
-def _probe(env_extra: dict) -> str:
-    env = dict(os.environ, **env_extra)
+def _probe(override: str | None) -> str:
+    """PROBE's answer in a fresh process with VLA_BIPED_INLINE_THRESHOLD set to ``override``
+    (None: unset)."""
+    env = {k: v for k, v in os.environ.items() if k != "VLA_BIPED_INLINE_THRESHOLD"}
+    if override is not None:
+        env["VLA_BIPED_INLINE_THRESHOLD"] = override
     r = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout.strip()
 
 
 def test_package_threshold_inlines_a_medium_callee():
-    env = {k: v for k, v in os.environ.items() if k != "VLA_BIPED_INLINE_THRESHOLD"}
-    r = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip() == "INLINED 1000"
+    assert _probe(None) == "INLINED 1000"
 
 
 def test_llvm_default_keeps_the_call():
     # the control: without the package's threshold the same callee stays a call, so the
     # test above measures the option and not the callee's size
-    assert _probe({"VLA_BIPED_INLINE_THRESHOLD": "default"}) == "CALLS None"
+    assert _probe("default") == "CALLS None"
 
 
 def test_bad_override_is_refused_with_its_value():
