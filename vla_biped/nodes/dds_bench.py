@@ -59,19 +59,24 @@ def _pong(rounds: int, events: bool = True, listened: bool = False) -> int:
         n[0] += 1
 
     node.create_subscription(JointState, '/bench/state', on_state, 10)
-    return _spin_until(node, n, rounds, events=events)
+    return _spin_until(node, n, rounds, events=events, publishers=(out,))
 
 
-def _spin_until(node, n: list, want: int, *, events: bool = True) -> int:
+def _spin_until(node, n: list, want: int, *, events: bool = True, publishers=()) -> int:
     """Spin ``node`` until its counter ``n[0]`` reaches ``want``, then end the process's
-    rclpy (a bench helper process's main)."""
+    rclpy (a bench helper process's main).  ``publishers``' messages are delivered to their
+    matched readers first, as the nodes' drain does: the last answer published just before
+    the writer goes was otherwise lost now and then, and the ping waited for it."""
     import rclpy
+    from rclpy.duration import Duration
 
     ex = make_executor(events=events)
     ex.add_node(node)
     try:
         while rclpy.ok() and n[0] < want:
             ex.spin_once(timeout_sec=1.0)
+        for pub in publishers:
+            pub.wait_for_all_acked(Duration(seconds=5.0))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -149,8 +154,12 @@ def pingpong_real_time_factor(rounds: int = 2000, env: Optional[dict] = None, *,
             m.velocity = zeros
             want = got[0] + 1
             pub.publish(m)
+            t_sent = time.monotonic()
             while got[0] < want:
                 ex.spin_once(timeout_sec=1.0)
+                if time.monotonic() - t_sent > 60:
+                    raise RuntimeError(f'bench pong did not answer round {k} within 60 s '
+                                       f'(pong exit status {pong.poll()})')
 
         for k in range(warm):
             one(k)
