@@ -6,7 +6,8 @@ when a function it calls in another module does, so a stale kernel could otherwi
 survive an update.  Set NUMBA_CACHE_DIR yourself to override.
 
 It also raises LLVM's inlining threshold for this process's compiles (:data:`INLINE_THRESHOLD`),
-before any kernel is compiled; the value is part of the cache folder's key.
+and installs the pruning of reference counts on borrowed arguments (:mod:`biped_sim.refprune`),
+before any kernel is compiled; both settings are part of the cache folder's key.
 """
 
 import hashlib
@@ -39,11 +40,14 @@ def _inline_threshold() -> int | None:
     return n
 
 
-def _numba_cache_dir(threshold: int | None) -> str:
+def _numba_cache_dir(threshold: int | None, arg_prune: bool = True) -> str:
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha1()
-    # compiled code depends on the inlining threshold too (a cache index does not record it)
+    # compiled code depends on the inlining threshold and the pruning pass too (a cache
+    # index records neither)
     h.update(f"inline-threshold={threshold}".encode())
+    if not arg_prune:
+        h.update(b"arg-prune=0")
     for pkg in ("biped_sim", "biped_control", "biped_vision", "vla_biped"):
         d = root / pkg
         if d.is_dir():
@@ -62,5 +66,11 @@ if _threshold is not None:
     # any kernel is compiled (this package's modules import it first)
     import llvmlite.binding as _llvm
     _llvm.set_option("vla_biped", f"-inline-threshold={_threshold}")
+from . import refprune as _refprune  # noqa: E402  (imports no numba: the cache folder is set first)
+
+_arg_prune = _refprune.enabled_from_env()
 if "NUMBA_CACHE_DIR" not in os.environ:
-    os.environ["NUMBA_CACHE_DIR"] = _numba_cache_dir(_threshold)
+    # numba reads it when it is first imported
+    os.environ["NUMBA_CACHE_DIR"] = _numba_cache_dir(_threshold, _arg_prune)
+if _arg_prune:
+    _refprune.install()
