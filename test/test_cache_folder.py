@@ -1,0 +1,49 @@
+"""numba's cache folder is the package's keyed one whichever compiled module is imported first.
+
+numba reads NUMBA_CACHE_DIR once, when it is first imported, and ``biped_sim`` sets it; a
+module that imports numba before ``biped_sim`` had run would leave the kernels cached beside
+the sources, where numba's own check (the function's file only) can serve a stale kernel.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_PROBE = """
+import importlib, os, sys
+importlib.import_module(sys.argv[1])
+from numba.core import config
+print(config.CACHE_DIR)
+print(os.environ.get("NUMBA_CACHE_DIR", ""))
+"""
+
+
+def _cache_dir_after_importing(module: str, tmp_path: Path) -> tuple[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(XDG_CACHE_HOME=str(tmp_path), PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", _PROBE, module], env=env, capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    numba_dir, env_dir = out.stdout.splitlines()[-2:]
+    return numba_dir, env_dir
+
+
+@pytest.mark.parametrize("module", ["biped_control.loop", "biped_control.compiled", "biped_vision.estimator",
+                                    "biped_sim.kernel", "vla_biped.nodes.plant_period"])
+def test_the_first_compiled_module_imported_uses_the_keyed_folder(module, tmp_path):
+    numba_dir, env_dir = _cache_dir_after_importing(module, tmp_path)
+    assert env_dir.startswith(str(tmp_path / "vla_biped" / "numba-"))
+    assert numba_dir == env_dir
+
+
+def test_numba_imported_first_does_not(tmp_path):
+    # the control: numba imported before the package keeps its default (beside the sources)
+    numba_dir, env_dir = _cache_dir_after_importing("numba", tmp_path)
+    assert env_dir == "" and numba_dir == ""
