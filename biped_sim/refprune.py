@@ -37,6 +37,7 @@ import os
 import re
 from dataclasses import dataclass
 
+
 @dataclass
 class PruneStats:
     """What the pass removed and left, summed over the compiles it saw."""
