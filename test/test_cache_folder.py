@@ -7,14 +7,10 @@ the sources, where numba's own check (the function's file only) can serve a stal
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parent.parent
+from support.fresh import run_fresh
 
 _PROBE = """
 import importlib, os, sys
@@ -26,10 +22,8 @@ print(os.environ.get("NUMBA_CACHE_DIR", ""))
 
 
 def _cache_dir_after_importing(module: str, tmp_path: Path) -> tuple[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    env.update(XDG_CACHE_HOME=str(tmp_path), PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", _PROBE, module], env=env, capture_output=True, text=True,
-                         timeout=120, cwd=tmp_path)
+    out = run_fresh(_PROBE, module, env={"XDG_CACHE_HOME": str(tmp_path)}, unset=("NUMBA_CACHE_DIR",),
+                    cwd=tmp_path, timeout=120)
     assert out.returncode == 0, out.stderr
     numba_dir, env_dir = out.stdout.splitlines()[-2:]
     return numba_dir, env_dir

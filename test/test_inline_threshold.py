@@ -4,11 +4,8 @@ folder's key.  Each case runs in a fresh process (the option is process-wide).""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import pytest
+from support.fresh import run_fresh
 
 # A callee of about 100 LLVM instructions: above LLVM's own threshold (250, about 50
 # instructions at 5 each) and below the package's (1000).  It returns whether the caller's
@@ -50,10 +47,8 @@ print("CALLS" if calls else "INLINED", biped_sim._threshold, flush=True)
 def _probe(override: str | None) -> str:
     """PROBE's answer in a fresh process with VLA_BIPED_INLINE_THRESHOLD set to ``override``
     (None: unset)."""
-    env = {k: v for k, v in os.environ.items() if k != "VLA_BIPED_INLINE_THRESHOLD"}
-    if override is not None:
-        env["VLA_BIPED_INLINE_THRESHOLD"] = override
-    r = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=300)
+    env = {} if override is None else {"VLA_BIPED_INLINE_THRESHOLD": override}
+    r = run_fresh(PROBE, env=env, unset=("VLA_BIPED_INLINE_THRESHOLD",))
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout.strip()
 
@@ -69,9 +64,7 @@ def test_llvm_default_keeps_the_call():
 
 
 def test_bad_override_is_refused_with_its_value():
-    env = dict(os.environ, VLA_BIPED_INLINE_THRESHOLD="lots")
-    r = subprocess.run([sys.executable, "-c", "import biped_sim"], env=env, capture_output=True, text=True,
-                       timeout=120)
+    r = run_fresh("import biped_sim", env={"VLA_BIPED_INLINE_THRESHOLD": "lots"}, timeout=120)
     assert r.returncode != 0
     assert "'lots'" in r.stderr
 

@@ -7,20 +7,15 @@ off is the control), and the reference counts an object has after the calls are 
 
 from __future__ import annotations
 
-import os
 import re
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import llvmlite.binding as llvm
 import pytest
+from support.fresh import run_fresh
 
 from biped_sim import _numba_cache_dir
 from biped_sim.refprune import PruneStats, enabled_from_env, prune_ir
-
-ROOT = Path(__file__).resolve().parent.parent
 
 _HEAD = "define i32 @f(ptr noalias captures(none) %retptr, ptr noalias captures(none) %excinfo, ptr %arg.r.0, " \
         "ptr %arg.a.0, ptr %arg.a.4, i64 %arg.n) {"
@@ -194,9 +189,7 @@ print("stats", biped_sim.refprune.STATS.arguments)
 
 
 def _probe(tmp_path, prune: str) -> dict[str, list[str]]:
-    env = dict(os.environ, VLA_BIPED_ARG_PRUNE=prune, NUMBA_CACHE_DIR=str(tmp_path / f"cache{prune}"),
-               PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=300)
+    out = run_fresh(_PROBE, env={"VLA_BIPED_ARG_PRUNE": prune, "NUMBA_CACHE_DIR": str(tmp_path / f"cache{prune}")})
     assert out.returncode == 0, out.stderr
     return {line.split()[0]: line.split()[1:] for line in out.stdout.splitlines() if line.strip()}
 
@@ -212,3 +205,4 @@ def test_compiled_counts_go_and_the_objects_counts_stay(tmp_path):
         # the same results; the borrowed records' counts are back where they were after 50
         # calls, and the record ``keeper`` returned holds one more
         assert (s, dr, dw, dk, y) == ("0", "0", "0", "1", "2.0")
+
