@@ -73,4 +73,4 @@ if "NUMBA_CACHE_DIR" not in os.environ:
     # numba reads it when it is first imported
     os.environ["NUMBA_CACHE_DIR"] = _numba_cache_dir(_threshold, _arg_prune)
 if _arg_prune:
-    _refprune.install()
+    _refprune.install_when_numba_loads()

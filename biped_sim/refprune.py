@@ -33,8 +33,11 @@ setting is part of the numba cache folder's key (:mod:`biped_sim`).
 
 from __future__ import annotations
 
+import importlib.abc
+import importlib.machinery
 import os
 import re
+import sys
 from dataclasses import dataclass
 
 
@@ -211,3 +214,32 @@ def install() -> None:
 
     codegen.CPUCodeLibrary._optimize_final_module = _optimize_final_module
     _installed = True
+
+
+class _InstallAfterCodegen(importlib.abc.MetaPathFinder):
+    """Finds numba's codegen module as the path finder does, and has its loader run
+    :func:`install` right after the module is executed (before anything can compile)."""
+
+    def find_spec(self, name, path, target=None):
+        if name != "numba.core.codegen":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        if spec is not None and spec.loader is not None:
+            exec_module = spec.loader.exec_module
+
+            def exec_then_install(module):
+                exec_module(module)
+                install()
+            spec.loader.exec_module = exec_then_install
+        return spec
+
+
+def install_when_numba_loads() -> None:
+    """:func:`install` now if numba's codegen is loaded, otherwise as soon as it is, so that
+    importing :mod:`biped_sim` does not import numba (0.3 s) for what compiles nothing (the
+    CLI's help, ``biped topic``, loading a model file)."""
+    if "numba.core.codegen" in sys.modules:
+        install()
+    elif not any(isinstance(f, _InstallAfterCodegen) for f in sys.meta_path):
+        sys.meta_path.insert(0, _InstallAfterCodegen())

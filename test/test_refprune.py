@@ -206,3 +206,24 @@ def test_compiled_counts_go_and_the_objects_counts_stay(tmp_path):
         # calls, and the record ``keeper`` returned holds one more
         assert (s, dr, dw, dk, y) == ("0", "0", "0", "1", "2.0")
 
+
+_LOAD_ORDER = r'''
+import sys
+first = sys.argv[1]
+if first == "numba":
+    import numba
+import biped_sim
+from biped_sim import refprune
+print("numba_after_biped_sim", "numba" in sys.modules)
+import numba.core.codegen as cg
+print("installed", refprune._installed, cg.CPUCodeLibrary._optimize_final_module.__module__)
+'''
+
+
+@pytest.mark.parametrize("first", ["biped_sim", "numba"])
+def test_the_pass_is_installed_whichever_loads_first_and_biped_sim_alone_loads_no_numba(first):
+    out = run_fresh(_LOAD_ORDER, first, unset=("VLA_BIPED_ARG_PRUNE",), timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = dict(line.split(" ", 1) for line in out.stdout.splitlines())
+    assert lines["numba_after_biped_sim"] == ("True" if first == "numba" else "False")
+    assert lines["installed"] == "True biped_sim.refprune"
